@@ -1,6 +1,6 @@
 """Solve-time distribution of the hybrid force/orientation MPC on the 7-DoF iiwa 14 arm.
 
-Closed loop against the kinematic contact-spring plant (``drake_us.control.testing``): contact
+Closed loop against the kinematic contact-spring plant (``tests.control_fixtures``): contact
 at 12 N, then a policy-like target stream (orientation and force changing at 10 Hz, within
 ±20° and 6–20 N) on a breathing patient (±3 mm at 0.25 Hz). Reports the OSQP solve time (the
 ``Solve`` call: Drake's problem setup + OSQP) and the whole ``step`` (kinematics, estimator,
@@ -23,28 +23,30 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))  # the test fixtures (tests/control_fixtures.py)
 
 
 def _arm(kind: str):
-    from drake_us.control.testing import load_iiwa14_probe, make_test_arm
+    from tests.control_fixtures import load_iiwa14_probe, make_test_arm
 
     if kind == "iiwa14":
-        return load_iiwa14_probe(str(REPO / "models" / "urdf"))
+        return load_iiwa14_probe()
     return make_test_arm()
 
 
 def run(ticks: int, arm_kind: str, horizon_steps: int | None = None, seed: int = 0) -> dict:
-    from drake_us.control import HybridForceOrientationMpc, MpcConfig
-    from drake_us.control.testing import KinematicContactSim, solve_probe_pose_ik
+    from drake_us.control import HybridForceOrientationMpc, MpcConfig, SupervisorConfig
     from drake_us.geometry import quat_from_axis_angle
+    from tests.control_fixtures import KinematicContactSim, solve_probe_pose_ik
 
     arm = _arm(arm_kind)
     q0 = solve_probe_pose_ik(arm, np.array([0.0, 0.0, 0.004]))
     cfg = MpcConfig() if horizon_steps is None else MpcConfig(horizon_steps=horizon_steps)
     horizon_steps = cfg.horizon_steps
+    sup = SupervisorConfig()
     mpc = HybridForceOrientationMpc(
         arm.plant, arm.plant.CreateDefaultContext(), arm.frame_P, arm.X_WS, arm.model_instance,
-        config=cfg,
+        config=cfg, period_s=0.01, force_limit_N=sup.force_limit, force_margin_N=sup.force_margin,
     )  # fmt: skip
     sim = KinematicContactSim(
         arm, q0, stiffness=1200.0, damping=10.0, noise_std=0.05, seed=seed,

@@ -35,7 +35,7 @@ def measure(scenario, force_N: float, settle_s: float, window_s: float, repeat: 
 
     from drake_us.anatomy import make_patient
     from drake_us.station import seed_station_context
-    from drake_us.station.force_control import build_press_diagram
+    from drake_us.station.press import build_press_diagram
 
     patient = make_patient(scenario.volunteer)
     renderer = _ForceImage() if renderer_kind == "none" else None

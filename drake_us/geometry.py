@@ -15,6 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from pydrake.common.eigen_geometry import Quaternion
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.math import SpatialForce
 
 FloatArray = NDArray[np.float64]
 
@@ -191,8 +194,6 @@ def from_scipy_rotation(rot) -> FloatArray:
 
 def to_drake_rotation(q: ArrayLike):
     """``pydrake.math.RotationMatrix`` from one (w, x, y, z) quaternion."""
-    from pydrake.common.eigen_geometry import Quaternion
-    from pydrake.math import RotationMatrix
 
     a = quat_normalize(q)
     if a.shape != (4,):
@@ -208,7 +209,6 @@ def from_drake_rotation(R) -> FloatArray:
 
 def to_drake_transform(q: ArrayLike, p: ArrayLike):
     """``RigidTransform`` from a (w, x, y, z) quaternion and a translation (m)."""
-    from pydrake.math import RigidTransform
 
     p = np.asarray(p, dtype=np.float64)
     if p.shape != (3,):
@@ -256,7 +256,6 @@ def wrench_shift(wrench: ArrayLike, p_PQ: ArrayLike) -> FloatArray:
 
 def wrench_to_drake(wrench: ArrayLike):
     """``pydrake.multibody.math.SpatialForce`` (torque first) from (fx, fy, fz, tx, ty, tz)."""
-    from pydrake.multibody.math import SpatialForce
 
     f = _as_wrench(wrench)
     if f.shape != (6,):

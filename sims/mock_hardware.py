@@ -6,7 +6,7 @@
 Serves, on loopback, at the addresses of the scenario's ``hardware:`` section: the arm as Drake's
 LCM iiwa driver (``lcmt_iiwa_command`` in, ``lcmt_iiwa_status`` out on ``udpm://…?ttl=0``), the
 F/T sensor as an ATI Net F/T (RDT over UDP) and the scanner's video output as MJPEG over HTTP
-(``drake_us.hardware.mock_station``). It runs the simulation at real time until ``--duration``
+(``drake_us.station.mock``). It runs the simulation at real time until ``--duration``
 or SIGINT/SIGTERM. Fault injection: SIGUSR1 (or ``--pause-ft-after S``) silences the F/T
 sensor, SIGUSR2 (or ``--pause-video-after S``) the video; ``--stop-arm-after S`` ends the process
 (the arm status stops). Prints one ``mock_hardware: ready`` line when serving. Bad arguments
@@ -21,6 +21,14 @@ import os
 import signal
 import sys
 import time
+from pathlib import Path
+
+from pydrake.systems.analysis import Simulator
+
+from drake_us.hardware.config import load_calibration
+from drake_us.hardware.gravity import CalibrationError, FtCalibration
+from drake_us.station import ScenarioError, load_scenario, seed_station_context
+from drake_us.station.mock import BuildMockHardware, MockHardwareError
 
 os.environ.setdefault("DRAKE_ALLOW_NETWORK", "lcm:meshcat")
 
@@ -28,7 +36,7 @@ os.environ.setdefault("DRAKE_ALLOW_NETWORK", "lcm:meshcat")
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mock_hardware.py", description=__doc__.split("\n")[0])
     p.add_argument("--scenario", default="hardware",
-                   help="scenario YAML file or name in systems/ (default: hardware)")
+                   help="scenario YAML file or the name of a shipped one (default: hardware)")
     p.add_argument("--scenario_text", default="{}", help="YAML snippet merged over the scenario")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one scenario field (repeatable)")
@@ -51,11 +59,6 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    from drake_us.hardware.config import load_calibration
-    from drake_us.hardware.gravity import CalibrationError, FtCalibration
-    from drake_us.hardware.mock_station import BuildMockHardware, MockHardwareError
-    from drake_us.station import ScenarioError, load_scenario, seed_station_context
-    from drake_us.station.scenario import SCENARIO_DIR
 
     prog = "mock_hardware.py"
     try:
@@ -64,14 +67,13 @@ def main(argv: list[str] | None = None) -> int:
         if scenario.hardware is None:
             raise MockHardwareError(f"--scenario {args.scenario}: no 'hardware:' section")
         cal = (FtCalibration.load(args.calibration) if args.calibration
-               else load_calibration(scenario.hardware.ft, SCENARIO_DIR.parent))
+               else load_calibration(scenario.hardware.ft, Path.cwd()))
         scenario.meshcat.enabled = False
         mock = BuildMockHardware(scenario, calibration=cal, ft_process=not args.ft_in_process)
     except (ScenarioError, MockHardwareError, CalibrationError, OSError) as e:
         print(f"{prog}: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
 
-    from pydrake.systems.analysis import Simulator
 
     flags = {"stop": False, "pause_ft": False, "pause_video": False}
 

@@ -32,3 +32,6 @@ meshcat:
 lcm_buses:
   default:
     lcm_url: "memq://"
+controller:
+  supervisor:
+    scan_duration: 3.0

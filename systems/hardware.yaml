@@ -70,22 +70,26 @@ hardware:
     # from `drake-us ft-calibrate`; "" = none (the mock then serves the contact wrench as is)
     calibration_path: ""
     poll_rate_hz: 500
-    stale_after_s: 0.25
   video:
     source: "http://127.0.0.1:18089/stream.mjpg"
     crop: [600, 200, 720, 640]
     rate_hz: 10
-    stale_after_s: 1.0
     reconnect_after_s: 1.0
   watchdog:
     # The mock's streams come from a Python process sharing the CPU with the controller: on the
     # loaded 2-core sandbox (load average ~10) F/T gaps of 0.1 s and controller stalls of 0.3 s
-    # were seen, hence 0.5 s (a real iiwa / Net F/T link can be held to 0.02-0.05 s).
+    # were seen, hence 0.5 s (a real iiwa / Net F/T link can be held to 0.02-0.05 s). The F/T
+    # and video limits are controller.supervisor.ft_timeout / image_timeout below.
     arm_status_timeout_s: 0.5
-    ft_timeout_s: 0.5
-    video_timeout_s: 1.0
     startup_grace_s: 3.0
     latch: true
     rate_hz: 100
   # empty: the scan site of the simulated volunteer (the mock's); on a real patient register it
   scan_frame_W: []
+# One home for the staleness limits: the F/T driver, the video capture, the watchdog and the
+# supervisor all use these (0.5 s / 1.0 s for the mock on a loaded machine, see watchdog above).
+controller:
+  supervisor:
+    scan_duration: 60.0
+    ft_timeout: 0.5
+    image_timeout: 1.0

@@ -47,3 +47,42 @@ meshcat:
 lcm_buses:
   default:
     lcm_url: "memq://"
+# The scan controller (drake_us/control/config.py; choices and measurements: docs/scan.md).
+# Every limit is defined here once: the MPC's force cap is force_limit - force_margin, and on
+# hardware the drivers' and the watchdog's F/T and video staleness are ft_timeout/image_timeout.
+controller:
+  period_s: 0.01
+  force_lead_s: 0.15
+  mpc:
+    force_time_constant: 0.05
+    feedforward_torque: true
+    disturbance_gain: 0.0
+  supervisor:
+    force_limit: 25.0
+    force_margin: 3.0
+    contact_force: 2.0
+    approach_speed: 0.01
+    approach_force: 3.0
+    approach_timeout: 20.0
+    align_force: 5.0
+    align_duration: 4.0
+    scan_duration: 60.0
+    contact_lost_force: 0.5
+    contact_lost_time: 0.2
+    ft_timeout: 0.05
+    image_timeout: 0.3
+    hold_duration: 0.5
+    retract_speed: 0.02
+    retract_clear_time: 0.5
+    retract_timeout: 5.0
+  target_filter:
+    orientation_time_constant: 0.3
+    max_orientation_rate: 0.25
+    force_time_constant: 0.4
+    max_force_rate: 2.0
+# The learned skill (drake_us/systems/config.py). model "": the shipped default model.
+skill:
+  model: ""
+  encoder_offset_s: 0.002
+  policy_offset_s: 0.004
+  torch_threads: 1

@@ -1,24 +1,21 @@
-"""The MPC on the project's own arm model: models/urdf/iiwa14.urdf + probe_holder.urdf."""
+"""The MPC on the project's own arm model: iiwa14.urdf + probe_holder.urdf (drake_us.arm)."""
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from drake_us.control.testing import KinematicContactSim, load_iiwa14_probe, solve_probe_pose_ik
 from drake_us.geometry import quat_from_axis_angle, quat_geodesic_deg
+from drake_us.resources import model_path
+from tests.control_fixtures import KinematicContactSim, load_iiwa14_probe, solve_probe_pose_ik
 from tests.test_control_mpc import IDENTITY, _assert_limits_held, _make, _run
-
-MODELS = Path(__file__).resolve().parents[1] / "models" / "urdf"
 
 
 @pytest.fixture(scope="module")
 def iiwa():
     for name in ("iiwa14.urdf", "probe_holder.urdf"):
-        assert "package://drake_models" not in (MODELS / name).read_text()
-    return load_iiwa14_probe(str(MODELS))
+        assert "package://drake_models" not in model_path(name).read_text()
+    return load_iiwa14_probe()
 
 
 def test_iiwa14_probe_frames_and_limits(iiwa):

@@ -15,13 +15,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drake_us.control import HybridForceOrientationMpc, MpcConfig
-from drake_us.control.testing import KinematicContactSim, make_test_arm, solve_probe_pose_ik
 from drake_us.geometry import (
     from_drake_rotation,
     quat_from_axis_angle,
     quat_geodesic_deg,
     quat_multiply,
 )
+from tests.control_fixtures import KinematicContactSim, make_test_arm, solve_probe_pose_ik
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -54,10 +54,14 @@ class Trace:
     diags: list
 
 
-def _make(arm, config=None):
+#: The force limit and margin the MPC tests run with (the supervisor's defaults).
+LIMITS = dict(period_s=0.01, force_limit_N=25.0, force_margin_N=3.0)
+
+
+def _make(arm, config=None, **limits):
     return HybridForceOrientationMpc(
         arm.plant, arm.plant.CreateDefaultContext(), arm.frame_P, arm.X_WS, arm.model_instance,
-        config=config,
+        config=config, **{**LIMITS, **limits},
     )  # fmt: skip
 
 
@@ -98,7 +102,7 @@ def test_force_step_converges_without_overshooting_the_limit(arm, q_above, k_tru
     assert 0 < contact < 100  # descends and touches within 1 s
     settle = tr.force[-50:]
     assert abs(settle.mean() - 12.0) < 0.3 and settle.std() < 0.3
-    assert tr.force.max() < 12.0 + 2.0 < mpc.config.force_limit  # bounded overshoot
+    assert tr.force.max() < 12.0 + 2.0 < mpc.force_limit  # bounded overshoot
     assert np.max(np.linalg.norm(tr.p[:, :2] - tr.p[0, :2], axis=1)) < 1e-3  # tangential hold
     assert np.max(quat_geodesic_deg(tr.quat, IDENTITY)) < 0.5
     # The estimator learns the tissue: k̂ within 25 % of the apparent stiffness.
@@ -129,7 +133,7 @@ def test_orientation_step_converges_and_respects_rate_limit(arm, q_pressed):
     assert np.argmax(err < 1.0) < 200  # within 2 s
     # Per-axis angular rate ≤ limit: total rotation per tick ≤ √3 · ω_max · period.
     step_deg = quat_geodesic_deg(tr.quat[1:], tr.quat[:-1])
-    assert np.max(step_deg) <= np.degrees(np.sqrt(3) * cfg.max_orientation_rate * cfg.period) * 1.02
+    assert np.max(step_deg) <= np.degrees(np.sqrt(3) * cfg.max_orientation_rate * mpc.period) * 1.02
     # Hybrid: force held and contact point held while rotating about the probe face.
     assert np.all(np.abs(tr.force - 8.0) < 1.5)
     assert np.max(np.linalg.norm(tr.p[:, :2] - tr.p[0, :2], axis=1)) < 2e-3
@@ -140,9 +144,9 @@ def test_force_target_above_limit_is_clamped_and_limit_never_exceeded(arm, q_pre
     mpc = _make(arm)
     sim = KinematicContactSim(arm, q_pressed, stiffness=2500.0, damping=10.0, noise_std=0.05)
     tr = _run(mpc, sim, 250, IDENTITY, 40.0)
-    cap = mpc.config.force_cap
+    cap = mpc.force_cap
     assert all(d.target_clamped and d.fz_target_used == cap for d in tr.diags)
-    assert tr.force.max() <= mpc.config.force_limit
+    assert tr.force.max() <= mpc.force_limit
     assert abs(tr.force[-50:].mean() - cap) < 0.5
     assert max(d.force_slack for d in tr.diags) < 1e-3
 
@@ -153,8 +157,8 @@ def test_stiffer_than_estimated_tissue_does_not_break_the_limit(arm, q_above):
     mpc = _make(arm)
     sim = KinematicContactSim(arm, q_above, stiffness=15000.0, damping=30.0, noise_std=0.05)
     tr = _run(mpc, sim, 300, IDENTITY, 30.0)
-    assert tr.force.max() <= mpc.config.force_limit
-    assert abs(tr.force[-50:].mean() - mpc.config.force_cap) < 1.0
+    assert tr.force.max() <= mpc.force_limit
+    assert abs(tr.force[-50:].mean() - mpc.force_cap) < 1.0
 
 
 def test_starting_over_the_limit_retreats_with_slack(arm):
@@ -177,7 +181,7 @@ def test_unreachable_orientation_is_approached_within_limits(arm, q_pressed):
     tr = _run(mpc, sim, 300, target, 8.0)
     err = quat_geodesic_deg(tr.quat, target)
     assert np.all(np.isfinite(err)) and err[-1] < err[0] - 10.0  # moves toward it ...
-    assert tr.force.max() < mpc.config.force_limit  # ... without exceeding the force limit
+    assert tr.force.max() < mpc.force_limit  # ... without exceeding the force limit
     assert all(d.status == "ok" for d in tr.diags)
     assert all(d.orientation_error_rad > np.radians(5) for d in tr.diags[-10:])
     _assert_limits_held(mpc, tr)
@@ -273,13 +277,17 @@ def test_breathing_surface_disturbance_is_rejected(arm, q_pressed):
     assert np.max(np.abs(tr.force[100:] - 10.0)) < 1.0  # open loop it would swing ±3 N
 
 
-def test_config_validation():
+def test_config_validation(arm):
     with pytest.raises(ValueError, match="force_margin"):
-        MpcConfig(force_margin=30.0)
+        _make(arm, force_margin_N=30.0)
     with pytest.raises(ValueError, match="horizon_steps"):
         MpcConfig(horizon_steps=0)
     with pytest.raises(ValueError, match="period"):
-        MpcConfig(period=-0.01)
+        _make(arm, period_s=-0.01)
+    cfg = MpcConfig()
+    cfg.w_force = -1.0  # a loaded scenario is mutable: validate() is checked again at build
+    with pytest.raises(ValueError, match="w_force"):
+        _make(arm, cfg)
 
 
 def test_state_vector_round_trip_reproduces_commands(arm, q_above):
@@ -332,9 +340,9 @@ def test_random_target_streams_keep_every_invariant(arm, q_pressed, seed):
         for _ in range(30)
     ]  # fmt: skip
     tr = _run(mpc, sim, 300, lambda i: targets[i // 10][0], lambda i: targets[i // 10][1])
-    assert tr.force.max() <= mpc.config.force_limit
+    assert tr.force.max() <= mpc.force_limit
     assert all(d.status == "ok" for d in tr.diags)
-    assert all(0.0 <= d.fz_target_used <= mpc.config.force_cap for d in tr.diags)
+    assert all(0.0 <= d.fz_target_used <= mpc.force_cap for d in tr.diags)
     _assert_limits_held(mpc, tr)
 
 
@@ -349,7 +357,7 @@ def test_lagging_and_compliant_position_loop_reaches_the_force(arm, q_pressed, l
     mpc = _make(arm)
     tr = _run(mpc, sim, 200, IDENTITY, 18.0)
     assert abs(tr.force[-40:].mean() - 18.0) < 0.3
-    assert tr.force.max() < mpc.config.force_limit
+    assert tr.force.max() < mpc.force_limit
     # Planning from the measured q instead leaves it far short (the old behaviour).
     sim2 = KinematicContactSim(
         arm, q_pressed, stiffness=2000.0, damping=10.0, noise_std=0.05,
@@ -367,8 +375,8 @@ def test_lagging_position_loop_on_stiff_tissue_stays_under_the_limit(arm, q_abov
     )
     mpc = _make(arm)
     tr = _run(mpc, sim, 250, IDENTITY, 40.0)
-    assert tr.force.max() <= mpc.config.force_cap + 0.5
-    assert abs(tr.force[-30:].mean() - mpc.config.force_cap) < 0.5
+    assert tr.force.max() <= mpc.force_cap + 0.5
+    assert abs(tr.force[-30:].mean() - mpc.force_cap) < 0.5
 
 
 _MPC_CACHE: dict = {}
@@ -402,6 +410,6 @@ def test_any_valid_input_gives_a_finite_command_within_limits(q_frac, v, fz, qua
     assert np.all(np.isfinite(q_cmd)) and np.all(np.isfinite(tau))
     assert diag.status in ("ok", "solver_failed_hold", "solver_failed_retreat")
     assert np.all(q_cmd >= lo - 1e-9) and np.all(q_cmd <= hi + 1e-9)
-    assert np.all(np.abs(q_cmd - q) <= mpc.v_limit * mpc.config.period + 1e-9)
+    assert np.all(np.abs(q_cmd - q) <= mpc.v_limit * mpc.period + 1e-9)
     if diag.status == "ok":
         assert np.all(np.isfinite(diag.fz_predicted)) and diag.force_slack >= 0.0

@@ -236,14 +236,14 @@ def test_config_validation():
 
 @pytest.fixture(scope="module")
 def arm():
-    from drake_us.control.testing import make_test_arm
+    from tests.control_fixtures import make_test_arm
 
     return make_test_arm()
 
 
 @pytest.fixture(scope="module")
 def q_above(arm):
-    from drake_us.control.testing import solve_probe_pose_ik
+    from tests.control_fixtures import solve_probe_pose_ik
 
     return solve_probe_pose_ik(arm, np.array([0.0, 0.0, -0.004]))
 
@@ -251,12 +251,13 @@ def q_above(arm):
 def _closed_loop(arm, q0, ticks, fault_at=None, fault=None, surface=None, policy_fz=20.0):
     """Supervisor + MPC + kinematic contact sim. ``fault`` injects a sensor problem from tick
     ``fault_at``: 'stale_ft', 'stale_image', 'nan_policy'. Returns forces, phases, supervisor."""
-    from drake_us.control.testing import KinematicContactSim
+    from tests.control_fixtures import KinematicContactSim
 
     cfg = SupervisorConfig(align_duration=0.5, hold_duration=0.3, approach_timeout=5.0)
     sup = SafetySupervisor(cfg)
     mpc = HybridForceOrientationMpc(
-        arm.plant, arm.plant.CreateDefaultContext(), arm.frame_P, arm.X_WS, arm.model_instance
+        arm.plant, arm.plant.CreateDefaultContext(), arm.frame_P, arm.X_WS, arm.model_instance,
+        period_s=DT, force_limit_N=cfg.force_limit, force_margin_N=cfg.force_margin,
     )
     sim = KinematicContactSim(
         arm, q0, stiffness=1500.0, damping=10.0, noise_std=0.05, surface=surface

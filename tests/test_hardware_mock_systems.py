@@ -143,14 +143,14 @@ ft:
   R_TS: {[list(r) for r in MOUNT.R_TS]}
   sign: {MOUNT.sign}
   calibration_path: ft.json
-video: {{source: "{video_mock.url}", crop: [600, 200, 720, 640], stale_after_s: 0.6}}
-watchdog: {{ft_timeout_s: 0.3, video_timeout_s: 1.0, arm_status_timeout_s: 0.3,
-           startup_grace_s: 0.5}}
+video: {{source: "{video_mock.url}", crop: [600, 200, 720, 640]}}
+watchdog: {{arm_status_timeout_s: 0.3, startup_grace_s: 0.5}}
 """)
     lcm = DrakeLcm("memq://")
     b = DiagramBuilder()
     hs = AddHardwareSensors(b, hw, {"default": lcm}, arm_status=(lcm, "IIWA_STATUS"),
-                            pump_lcm=True, base_dir=tmp_path)
+                            pump_lcm=True, base_dir=tmp_path, ft_timeout_s=0.3,
+                            video_timeout_s=1.0)
     try:
         b.Connect(b.AddSystem(ConstantVectorSource(POSE)).get_output_port(),
                   hs.ft.GetInputPort("pose_WT"))

@@ -259,29 +259,29 @@ ft:
 video:
   source: "{small_video}"
   crop: [200, 100, 300, 300]
-watchdog: {{ft_timeout_s: 0.1}}
+watchdog: {{arm_status_timeout_s: 0.1}}
 """
     cfg = validate_hardware_config(yaml_load_typed(schema=HardwareConfig, data=text))
-    assert cfg.watchdog.ft_timeout_s == 0.1 and cfg.ft.sign == -1
+    assert cfg.watchdog.arm_status_timeout_s == 0.1 and cfg.ft.sign == -1
     lcm = DrakeLcm("memq://")
-    src = make_wrench_source(cfg.ft, {"default": lcm})
+    src = make_wrench_source(cfg.ft, {"default": lcm}, stale_after_s=0.1)
     assert isinstance(src, LcmForceTorqueSource) and src.channel == "FT_RAW"
     publish_force_torque(lcm, "FT_RAW", [0, 0, 1, 0, 0, 0], 1)
     lcm.HandleSubscriptions(0)
     np.testing.assert_allclose(src.poll().wrench_T, [0, 0, 1, 0, 0, 0])  # (-1) * (-1)
-    with make_video_source(cfg.video) as v:
+    with make_video_source(cfg.video, stale_after_s=0.5) as v:
         f, stale = v.poll()
         assert v.crop == CropRect(200, 100, 300, 300) and f.image.shape == (224, 224) and not stale
     cfg.ft.protocol = "netft"
-    assert isinstance(make_wrench_source(cfg.ft), NetFtClient)
+    assert isinstance(make_wrench_source(cfg.ft, stale_after_s=0.1), NetFtClient)
     with pytest.raises(HardwareConfigError, match="lcm_bus"):
         cfg.ft.protocol = "lcm"
-        make_wrench_source(cfg.ft, {})
+        make_wrench_source(cfg.ft, {}, stale_after_s=0.1)
     for patch, msg in [
         ("ft: {protocol: can}", "ft.protocol"),
         ("ft: {sign: 2}", "sign"),
         ("video: {crop: [0, 0, 10]}", "video.crop"),
-        ("watchdog: {video_timeout_s: 0}", "watchdog.video_timeout_s"),
+        ("watchdog: {arm_status_timeout_s: 0}", "watchdog.arm_status_timeout_s"),
         ("ft: {R_TS: [[1, 0, 0], [0, 1, 0], [0, 0, -1]]}", "rotation"),
     ]:
         with pytest.raises(HardwareConfigError, match=msg):

@@ -23,7 +23,7 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_us.hardware.gravity import FtCalibration
 from drake_us.station import MakeScanStation, load_scenario, make_arm_plant
-from drake_us.station.force_control import NormalForceAdmittance
+from drake_us.station.press import NormalForceAdmittance
 from drake_us.station.station import station_start_positions
 from drake_us.systems.scan import station_scan_frame
 
@@ -47,12 +47,11 @@ def _scenario_text(cal_path: Path) -> str:
 patient: {{breathing: {{enabled: false}}}}
 lcm_buses: {{iiwa: {{lcm_url: '{lcm}'}}}}
 hardware:
-  ft: {{netft: {{port: {_free_port(socket.SOCK_DGRAM)}}}, calibration_path: '{cal_path}',
-        stale_after_s: 0.5}}
+  ft: {{netft: {{port: {_free_port(socket.SOCK_DGRAM)}}}, calibration_path: '{cal_path}'}}
   video: {{source: 'http://127.0.0.1:{_free_port(socket.SOCK_STREAM)}/stream.mjpg'}}
-  watchdog: {{arm_status_timeout_s: 1.0, ft_timeout_s: 1.0, video_timeout_s: 2.0,
-              startup_grace_s: 3.0}}
+  watchdog: {{arm_status_timeout_s: 1.0, startup_grace_s: 3.0}}
   arm: {{wait_for_status_s: 30.0, retract_distance_m: 0.05, retract_duration_s: 1.5}}
+controller: {{supervisor: {{ft_timeout: 1.0, image_timeout: 2.0}}}}
 """
 
 

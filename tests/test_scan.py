@@ -143,19 +143,16 @@ def test_composition_into_another_diagram(tiny_scan_model):
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import LogVectorOutput
 
-    from drake_us.control import Phase, SupervisorConfig
-    from drake_us.skills import SkillModel
+    from drake_us.control import Phase
     from drake_us.station import MakeScanStation, load_scenario, seed_station_context
-    from drake_us.systems.controller import ScanControllerConfig
-    from drake_us.systems.scan import AddSkillScanController, SkillScanConfig
+    from drake_us.systems.scan import AddSkillScanController
 
-    scenario = load_scenario("ci", overrides=["volunteer=7"])
+    scenario = load_scenario("ci", overrides=[
+        "volunteer=7", "controller.supervisor.align_duration=0.5",
+        "controller.supervisor.scan_duration=null", f"skill.model={tiny_scan_model[0]}"])
     builder = DiagramBuilder()
     station = builder.AddSystem(MakeScanStation(scenario))
-    model = SkillModel.load(tiny_scan_model[0], num_threads=1)
-    config = SkillScanConfig(controller=ScanControllerConfig(
-        supervisor=SupervisorConfig(align_duration=0.5)))
-    skill = AddSkillScanController(builder, station, model, config=config, prefix="a_")
+    skill = AddSkillScanController(builder, station, scenario=scenario, prefix="a_")
     assert skill.controller.get_name() == "a_scan_controller" and skill.measured_w is None
     builder.ExportInput(skill.controller.GetInputPort("stop"), "stop")
     phase_log = LogVectorOutput(skill.controller.GetOutputPort("phase"), builder, 0.1)

@@ -7,6 +7,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from drake_us.control.targets import (
+    TargetFilterConfig,
+    filter_state,
+    slerp_toward,
+    target_filter_step,
+)
 from drake_us.geometry import quat_from_axis_angle, quat_geodesic_deg
 from drake_us.scan.metrics import (
     distribution_distance,
@@ -14,12 +20,6 @@ from drake_us.scan.metrics import (
     geodesic_deg,
     rmse,
     scan_metrics,
-)
-from drake_us.scan.targets import (
-    TargetFilterConfig,
-    filter_state,
-    slerp_toward,
-    target_filter_step,
 )
 
 CFG = TargetFilterConfig()

@@ -22,8 +22,8 @@ from drake_us.station import (
     start_pose_world,
     station_start_positions,
 )
-from drake_us.station.force_control import build_press_diagram
 from drake_us.station.patient import matched_torso, scan_frame_in_world
+from drake_us.station.press import build_press_diagram
 from drake_us.station.station import FACE_AREA_M2, FACE_SIZE_M
 from drake_us.systems.ft_sensor import gravity_compensated_wrench_T, quantize, sensor_step
 

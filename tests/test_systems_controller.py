@@ -14,12 +14,12 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
 from drake_us.control import Fault, Phase, SupervisorConfig
-from drake_us.control import testing as ctl_testing
-from drake_us.control.testing import KinematicContactSim
+from drake_us.control.targets import TargetFilterConfig
 from drake_us.geometry import quat_from_axis_angle, quat_geodesic_deg
-from drake_us.scan.targets import TargetFilterConfig
 from drake_us.station import make_arm_plant, solve_start_pose
 from drake_us.systems.controller import DIAGNOSTICS, ScanController, ScanControllerConfig
+from tests import control_fixtures as ctl_testing
+from tests.control_fixtures import KinematicContactSim
 
 #: A scan frame like the station's: x_S = +y_W, y_S = +x_W, z_S = -z_W (into a patient below).
 X_WS = RigidTransform(RotationMatrix(np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]])),
@@ -217,9 +217,21 @@ def test_state_lives_in_the_context(arm, q_start):
 
 
 def test_config_checks():
-    from drake_us.control import MpcConfig
+    from drake_us.control import SupervisorConfig
 
-    with pytest.raises(ValueError, match="mpc.period"):
-        ScanControllerConfig(period_s=0.02)
-    with pytest.raises(ValueError, match="force_limit"):
-        ScanControllerConfig(mpc=MpcConfig(force_limit=30.0))
+    with pytest.raises(ValueError, match="offset_s"):
+        ScanControllerConfig(period_s=0.02, offset_s=0.03)
+    with pytest.raises(ValueError, match="force_margin"):
+        ScanControllerConfig(supervisor=SupervisorConfig(force_limit=8.0, force_margin=8.0,
+                                                         align_force=1.0, contact_force=0.8,
+                                                         approach_force=0.9))
+
+
+def test_force_limit_and_period_have_one_home(arm, q_start):
+    """The MPC's force cap and period are the supervisor's limit and the controller's period."""
+    from drake_us.control import SupervisorConfig
+
+    cfg = ScanControllerConfig(period_s=0.02, supervisor=SupervisorConfig(force_limit=20.0))
+    ctl = ScanController(arm.plant, X_WS, q_start, cfg)
+    assert ctl.mpc.force_limit == 20.0 and ctl.mpc.force_cap == 20.0 - cfg.supervisor.force_margin
+    assert ctl.mpc.period == 0.02 and ctl.mpc.h[0] == 0.02

@@ -10,15 +10,14 @@ import numpy as np
 import pytest
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 
-from drake_us.station.station import (
-    BED_URDF,
-    FACE_AREA_M2,
-    IIWA_URDF,
-    PROBE_HOLDER_URDF,
-    make_parser,
-)
+from drake_us.arm import BED_URL, IIWA_URL, PROBE_HOLDER_URL, add_arm, make_parser
+from drake_us.resources import model_path, resource_dir
+from drake_us.station.station import FACE_AREA_M2
 
-MODELS = Path(IIWA_URDF).parent
+IIWA_URDF = model_path("iiwa14.urdf")
+PROBE_HOLDER_URDF = model_path("probe_holder.urdf")
+BED_URDF = model_path("bed.urdf")
+MODELS = IIWA_URDF.parent
 
 # KUKA LBR iiwa 14 R820: standard DH (alpha, d), a = 0 for all joints.
 DH_ALPHA = [-math.pi / 2, math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, math.pi / 2, 0.0]
@@ -40,7 +39,7 @@ def dh_flange(q: np.ndarray) -> np.ndarray:
 @pytest.fixture(scope="module")
 def iiwa_plant():
     plant = MultibodyPlant(0.0)
-    make_parser(plant).AddModels(str(IIWA_URDF))
+    make_parser(plant).AddModels(url=IIWA_URL)
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0"))
     plant.Finalize()
     return plant
@@ -87,8 +86,6 @@ def test_iiwa_mass_and_inertias_are_physical(iiwa_plant):
 
 def test_probe_holder_frames_and_face():
     from pydrake.systems.framework import DiagramBuilder
-
-    from drake_us.station.station import add_arm
 
     builder = DiagramBuilder()
     plant, _ = AddMultibodyPlantSceneGraph(builder, 0.001)
@@ -137,6 +134,23 @@ def test_bed_and_holder_parse_and_urdfs_need_no_packages():
     for path in (IIWA_URDF, PROBE_HOLDER_URDF, BED_URDF):
         assert "package://" not in Path(path).read_text()
     plant = MultibodyPlant(0.001)
-    make_parser(plant).AddModels(str(BED_URDF))
+    make_parser(plant).AddModels(url=BED_URL)
     plant.Finalize()
     assert plant.GetBodyByName("bed").default_mass() > 10
+
+
+def test_package_map_resolves_our_models_for_another_parser():
+    """A composing project's own parser finds ``package://drake_us/...`` once our package is
+    added to its map; the package is the installed resource folder (importlib.resources)."""
+    from pydrake.multibody.parsing import PackageMap
+
+    from drake_us.arm import add_package_paths
+
+    pm = add_package_paths(PackageMap.MakeEmpty())
+    assert Path(pm.GetPath("drake_us")) == resource_dir()
+    for url in (IIWA_URL, PROBE_HOLDER_URL, BED_URL):
+        assert Path(pm.ResolveUrl(url)).is_file()
+    plant = MultibodyPlant(0.0)
+    parser = make_parser(plant)
+    assert not parser.package_map().Contains("drake_models")  # nothing downloads
+    parser.AddModels(url=PROBE_HOLDER_URL)

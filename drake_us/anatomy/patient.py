@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from drake_us.anatomy.tissues import TISSUE_PROPERTIES, Tissue, TissueProperties
 from drake_us.cohort import Volunteer, check_volunteer_id, volunteer
+from drake_us.geometry import matrix_to_quat, quat_from_axis_angle
 
 FloatArray = NDArray[np.float64]
 
@@ -270,7 +271,6 @@ class Patient:
         The array (P x) stays along S x (cranial); at (0, 0) this is ``target_pose()``. For
         sliding the probe around the curved flank.
         """
-        from drake_us.geometry import quat_from_axis_angle
 
         p = self.skin_point_S(x_m, y_m)
         # The inward normal at (y, z) points to the torso axis: a rotation about S x.
@@ -315,7 +315,6 @@ class Patient:
         lateral axis along the long axis projected into the skin tangent plane, then tilted about
         its elevation axis so the beam plane contains the long axis (a sonographer's goal view).
         """
-        from drake_us.geometry import matrix_to_quat
 
         c = self.kidney_centre_S
         ax = self.kidney.outer.R_SE[:, 0]  # type: ignore[union-attr]

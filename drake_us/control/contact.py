@@ -31,50 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from drake_us.control.config import ContactEstimatorConfig
+
 FloatArray = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class ContactEstimatorConfig:
-    """Prior, bounds and forgetting of the stiffness estimator (SI units)."""
-
-    #: Prior stiffness k₀ (N/m). Abdominal soft tissue under a probe: roughly 300–5000 N/m.
-    stiffness_prior: float = 1500.0
-    #: Prior standard deviation of k (N/m).
-    stiffness_prior_std: float = 1000.0
-    #: Prior damping b₀ (N·s/m).
-    damping_prior: float = 20.0
-    #: Prior standard deviation of b (N·s/m).
-    damping_prior_std: float = 20.0
-    #: Prior standard deviation of the offset c (N); c₀ is re-seeded at every contact onset.
-    offset_prior_std: float = 5.0
-    #: Bounds on k (N/m).
-    stiffness_bounds: tuple[float, float] = (100.0, 20000.0)
-    #: Bounds on b (N·s/m).
-    damping_bounds: tuple[float, float] = (0.0, 300.0)
-    #: Forgetting factor λ per sample, in (0, 1]. 0.99 at 100 Hz remembers about 1 s.
-    forgetting: float = 0.99
-    #: Standard deviation of the force measurement (N).
-    noise_std: float = 0.2
-    #: Samples with fz below this are treated as out of contact and not used (N).
-    contact_threshold: float = 0.5
-
-    def __post_init__(self) -> None:
-        checks = {
-            "stiffness_prior": self.stiffness_prior > 0,
-            "stiffness_prior_std": self.stiffness_prior_std > 0,
-            "damping_prior": self.damping_prior >= 0,
-            "damping_prior_std": self.damping_prior_std > 0,
-            "offset_prior_std": self.offset_prior_std > 0,
-            "stiffness_bounds": 0 < self.stiffness_bounds[0] <= self.stiffness_bounds[1],
-            "damping_bounds": 0 <= self.damping_bounds[0] <= self.damping_bounds[1],
-            "forgetting": 0 < self.forgetting <= 1,
-            "noise_std": self.noise_std > 0,
-            "contact_threshold": self.contact_threshold >= 0,
-        }
-        bad = [name for name, ok in checks.items() if not ok]
-        if bad:
-            raise ValueError(f"ContactEstimatorConfig: invalid {', '.join(bad)}: {self}")
 
 
 @dataclass(frozen=True)

@@ -30,13 +30,17 @@ patient in T (parallel to P), pressing gives fz > 0.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 from pydrake.common.eigen_geometry import Quaternion
+from pydrake.math import RotationMatrix
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
 
-from drake_us.control.contact import ContactEstimatorConfig, ContactStiffnessEstimator
+from drake_us.control.config import MpcConfig
+from drake_us.control.contact import ContactStiffnessEstimator
 
 FloatArray = NDArray[np.float64]
 
@@ -44,117 +48,6 @@ _STATUS_OK = "ok"
 _STATUS_FALLBACK = "solver_failed_hold"
 _STATUS_RETREAT = "solver_failed_retreat"
 _STATUS_INVALID = "invalid_input_hold"
-
-
-@dataclass(frozen=True)
-class MpcConfig:
-    """Horizon, limits, reference time constants and weights (SI units)."""
-
-    #: Control period (s): one ``step`` per period; also the first horizon interval.
-    period: float = 0.01
-    #: Number of horizon intervals N.
-    horizon_steps: int = 4
-    #: Length of the horizon intervals after the first (s).
-    horizon_dt: float = 0.06
-    #: Hard safety limit on the normal force (N).
-    force_limit: float = 25.0
-    #: The predicted force is constrained to ``force_limit − force_margin`` (N); targets above it
-    #: are clamped to it.
-    force_margin: float = 3.0
-    #: The force constraint uses ``stiffness_safety_factor · k̂`` (conservative when the tissue is
-    #: stiffer than estimated).
-    stiffness_safety_factor: float = 1.25
-    #: Time constants of the references (s).
-    force_time_constant: float = 0.15
-    orientation_time_constant: float = 0.2
-    tangential_time_constant: float = 0.1
-    #: Orientation error larger than this (rad) is tracked toward along the same axis with this
-    #: magnitude per solve (keeps the linearisation honest).
-    max_orientation_error: float = 0.35
-    #: Per-axis limit on the probe's angular velocity in S (rad/s).
-    max_orientation_rate: float = 0.5
-    #: Limit on the probe's speed along its axis (m/s); ``step`` can lower it per call.
-    max_normal_speed: float = 0.03
-    #: Fraction of the model's joint velocity limits that the plan may use.
-    velocity_limit_scale: float = 0.8
-    #: Velocity limit for joints whose model declares none (rad/s).
-    default_velocity_limit: float = 1.0
-    #: Distance kept from the model's joint position limits (rad).
-    joint_limit_margin: float = 0.03
-    #: Cost weights: per N², rad², m², (m/s)², (rad/s)², (rad/s)², rad².
-    w_force: float = 1.0
-    w_orientation: float = 3.0e3
-    w_tangential: float = 3.0e5
-    w_normal_velocity: float = 2.5e5
-    w_velocity: float = 1.0e-2
-    w_smooth: float = 1.0e-2
-    w_posture: float = 1.0e-2
-    #: Slack penalty on the force limit: linear (per N) and quadratic (per N²).
-    slack_l1: float = 1.0e4
-    slack_l2: float = 1.0e3
-    #: Plan from the previous command instead of the measured ``q`` (command-space integration):
-    #: a position loop that lags, or deflects under the contact force, then still reaches the
-    #: targets (the measured errors are integrated into the command). The command may lead the
-    #: measured position by at most ``max_command_lead`` (rad per joint).
-    integrate_commands: bool = True
-    max_command_lead: float = 0.05
-    #: The force constraint counts the commanded-but-not-yet-reached motion into the patient
-    #: (the command's lead along the probe axis, as far as the measured inward speed explains it
-    #: over at most this time, s): a lagging position loop otherwise overshoots the cap on stiff
-    #: tissue. A static lead (joints deflected by the contact force) does not move, so it is not
-    #: counted.
-    max_position_lag: float = 0.15
-    #: Output ``tau_ff = J_vᵀ (n · f̂z)``, the joint torque that statically produces the predicted
-    #: normal force; zeros otherwise (the driver's position loop alone makes the force).
-    feedforward_torque: bool = False
-    #: Offset-free tracking: the one-tick force prediction error, divided by the period and
-    #: low-pass filtered with this gain per tick (0 disables), is extrapolated over the horizon
-    #: as a force ramp (N/s) — a moving patient (breathing) is seen as such a ramp.
-    disturbance_gain: float = 0.1
-    #: Bound on that disturbance rate (N/s).
-    max_disturbance_rate: float = 100.0
-    #: Prior, bounds and forgetting of the contact estimator.
-    contact: ContactEstimatorConfig = field(default_factory=ContactEstimatorConfig)
-    #: OSQP tolerances, iteration cap, initial ADMM step ``rho`` and termination-check interval.
-    #: rho = 0.01 (OSQP default 0.1) and checking every 5 iterations cut the median iteration
-    #: count from 125 to 40 on the benchmark (benchmarks/bench_control.py).
-    osqp_eps_abs: float = 1.0e-4
-    osqp_eps_rel: float = 1.0e-4
-    osqp_max_iter: int = 2000
-    osqp_rho: float = 0.01
-    osqp_check_termination: int = 5
-
-    def __post_init__(self) -> None:
-        positive = [
-            "period", "horizon_dt", "force_limit", "stiffness_safety_factor",
-            "force_time_constant", "orientation_time_constant", "tangential_time_constant",
-            "max_orientation_error", "max_orientation_rate", "max_normal_speed",
-            "velocity_limit_scale", "default_velocity_limit", "w_force", "w_orientation",
-            "w_tangential", "w_normal_velocity", "w_velocity", "slack_l1", "slack_l2",
-            "osqp_eps_abs", "osqp_eps_rel", "osqp_rho",
-        ]  # fmt: skip
-        bad = [n for n in positive if not (np.isfinite(getattr(self, n)) and getattr(self, n) > 0)]
-        nonneg = (
-            "w_smooth", "w_posture", "joint_limit_margin", "max_command_lead", "max_position_lag"
-        )  # fmt: skip
-        bad += [n for n in nonneg if getattr(self, n) < 0]
-        if self.horizon_steps < 1:
-            bad.append("horizon_steps")
-        if not 0 <= self.force_margin < self.force_limit:
-            bad.append("force_margin")
-        if not 0 <= self.disturbance_gain <= 1 or self.max_disturbance_rate < 0:
-            bad.append("disturbance_gain/max_disturbance_rate")
-        if self.osqp_max_iter < 1 or self.osqp_check_termination < 1:
-            bad.append("osqp_max_iter")
-        if self.stiffness_safety_factor < 1:
-            bad.append("stiffness_safety_factor (< 1)")
-        if bad:
-            raise ValueError(f"MpcConfig: invalid {', '.join(bad)}")
-
-    @property
-    def force_cap(self) -> float:
-        """The force the plan may predict without slack (N)."""
-        return self.force_limit - self.force_margin
 
 
 @dataclass(frozen=True)
@@ -205,7 +98,6 @@ def _kron(A: FloatArray, B: FloatArray) -> FloatArray:
 
 def _rotation_log(R: FloatArray) -> FloatArray:
     """Rotation vector (axis·angle, rad) of a rotation matrix, angle in [0, π]."""
-    from pydrake.math import RotationMatrix
 
     q = RotationMatrix(R).ToQuaternion().wxyz()
     if q[0] < 0:
@@ -217,7 +109,7 @@ def _rotation_log(R: FloatArray) -> FloatArray:
 
 
 class HybridForceOrientationMpc:
-    """The QP controller. Plain class: call ``step`` once per ``config.period``.
+    """The QP controller. Plain class: call ``step`` once per ``period_s``.
 
     Args:
         plant: a finalized ``MultibodyPlant`` containing the arm; only its kinematics are used.
@@ -227,6 +119,10 @@ class HybridForceOrientationMpc:
         model_instance: the arm's model instance; its joints are the controlled ones.
         config: ``MpcConfig``.
         q_nominal: posture the redundancy is pulled toward (rad); default the first ``q`` seen.
+        period_s: control period (s): one ``step`` per period; also the first horizon interval.
+        force_limit_N: hard safety limit on the normal force (N).
+        force_margin_N: the predicted force is constrained to ``force_limit − force_margin``
+          (N, ``force_cap``); targets above it are clamped to it.
     """
 
     def __init__(
@@ -238,11 +134,23 @@ class HybridForceOrientationMpc:
         model_instance,
         config: MpcConfig | None = None,
         q_nominal: FloatArray | None = None,
+        *,
+        period_s: float,
+        force_limit_N: float,
+        force_margin_N: float,
     ) -> None:
-        from pydrake.multibody.tree import JacobianWrtVariable
-        from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
+        if not (np.isfinite(period_s) and period_s > 0):
+            raise ValueError(
+                f"HybridForceOrientationMpc: period_s must be positive, got {period_s}")
+        if not (np.isfinite(force_limit_N) and 0 <= force_margin_N < force_limit_N):
+            raise ValueError(f"HybridForceOrientationMpc: need 0 <= force_margin_N < force_limit_N,"
+                             f" got {force_margin_N}, {force_limit_N}")
+        self.period = float(period_s)
+        self.force_limit = float(force_limit_N)
+        self.force_cap = float(force_limit_N) - float(force_margin_N)
 
         self.config = c = config or MpcConfig()
+        c.validate()
         self.plant = plant
         self.context = plant_context
         self.frame_P = probe_frame
@@ -277,7 +185,7 @@ class HybridForceOrientationMpc:
 
         N = c.horizon_steps
         self.h = np.full(N, c.horizon_dt)
-        self.h[0] = c.period
+        self.h[0] = self.period
         self.t = np.cumsum(self.h)
         Dh = np.diag(1.0 / self.h) - np.diag(1.0 / self.h[1:], -1)
         self._Dh = Dh
@@ -511,7 +419,7 @@ class HybridForceOrientationMpc:
         k_con = c.stiffness_safety_factor * k_hat
         f_spring = fz - b_hat * d_dot
         if est.in_contact and self._f_pred_next is not None and c.disturbance_gain > 0:
-            rate = (fz - self._f_pred_next) / c.period
+            rate = (fz - self._f_pred_next) / self.period
             self._dist_rate = float(
                 np.clip(
                     (1.0 - c.disturbance_gain) * self._dist_rate + c.disturbance_gain * rate,
@@ -523,7 +431,7 @@ class HybridForceOrientationMpc:
             self._dist_rate = 0.0
         f_dist = self._dist_rate * self.t  # predicted disturbance force at each knot (N)
 
-        cap = c.force_cap
+        cap = self.force_cap
         fz_used = float(np.clip(fz_target, 0.0, cap))
         clamped = fz_used != float(fz_target)
 
@@ -613,20 +521,22 @@ class HybridForceOrientationMpc:
                 u = np.linalg.lstsq(np.vstack([Jw, Jv]), twist, rcond=None)[0]
                 u *= min(1.0, float(np.min(self.v_limit / np.maximum(np.abs(u), 1e-12))))
                 dq = np.clip(
-                    u * c.period, np.minimum(self.q_lower, q) - q, np.maximum(self.q_upper, q) - q
+                    u * self.period, np.minimum(self.q_lower, q) - q,
+                    np.maximum(self.q_upper, q) - q,
                 )
                 return self._hold(
                     q, w, mode, _STATUS_RETREAT, t_start, iterations=details.iter, dq=dq,
-                    normal_velocity=float(a @ dq) / c.period,
+                    normal_velocity=float(a @ dq) / self.period,
                 )  # fmt: skip
             return self._hold(q, w, mode, _STATUS_FALLBACK, t_start, iterations=details.iter)
         self._warm = x
         X = x[: self._nx].reshape(N, n)
         slack = float(max(x[-1], 0.0))
         # OSQP meets the rows to its tolerance; the command meets the limits exactly.
-        dq1 = np.clip(np.clip(X[0], -self.v_limit * c.period, self.v_limit * c.period), lo, hi)
+        vmax = self.v_limit * self.period
+        dq1 = np.clip(np.clip(X[0], -vmax, vmax), lo, hi)
         q_cmd = base + dq1
-        u0 = dq1 / c.period
+        u0 = dq1 / self.period
         U = (Dh @ X)  # (N, n) joint velocities per interval
         f_pred = f_spring + f_dist + k_hat * (X @ a) + b_hat * (U @ a)
         self._f_pred_next = float(f_pred[0])
@@ -696,7 +606,7 @@ class HybridForceOrientationMpc:
             orientation_error_rad=0.0,
             tangential_error_m=0.0,
             normal_velocity=normal_velocity,
-            joint_velocity=np.zeros(self.n) if dq is None else dq / self.config.period,
+            joint_velocity=np.zeros(self.n) if dq is None else dq / self.period,
             stiffness=est.stiffness,
             damping=est.damping,
         )

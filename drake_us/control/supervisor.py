@@ -41,6 +41,9 @@ from enum import IntEnum
 import numpy as np
 from numpy.typing import NDArray
 
+from drake_us.control.config import SupervisorConfig
+from drake_us.geometry import quat_canonical, quat_normalize
+
 FloatArray = NDArray[np.float64]
 
 _log = logging.getLogger(__name__)
@@ -65,49 +68,6 @@ class Fault(IntEnum):
     STALE_IMAGE = 4
     NON_FINITE = 5
     APPROACH_TIMEOUT = 6
-
-
-@dataclass(frozen=True)
-class SupervisorConfig:
-    """Thresholds and durations (N, m/s, s)."""
-
-    force_limit: float = 25.0
-    #: The MPC's margin below the limit; policy force targets are clipped to limit − margin.
-    force_margin: float = 3.0
-    #: Normal force that declares contact in APPROACH (N).
-    contact_force: float = 2.0
-    #: APPROACH descends along the probe axis at ``approach_speed · (1 − fz / approach_force)``
-    #: (m/s, N): full speed in free space, slowing as the force builds.
-    approach_speed: float = 0.01
-    approach_force: float = 3.0
-    approach_timeout: float = 20.0
-    #: Normal force held while aligning (N) and for how long (s).
-    align_force: float = 5.0
-    align_duration: float = 4.0
-    #: Scan length (s); ``None``: until ``stop`` is requested.
-    scan_duration: float | None = None
-    #: Contact is lost when fz < contact_lost_force for contact_lost_time (N, s).
-    contact_lost_force: float = 0.5
-    contact_lost_time: float = 0.2
-    #: Maximum age of the F/T reading and of the image (s).
-    ft_timeout: float = 0.05
-    image_timeout: float = 0.3
-    hold_duration: float = 0.5
-    retract_speed: float = 0.02
-    retract_clear_time: float = 0.5
-    retract_timeout: float = 5.0
-
-    def __post_init__(self) -> None:
-        values = {k: v for k, v in self.__dict__.items() if v is not None}
-        bad = [k for k, v in values.items() if not (np.isfinite(v) and v >= 0)]
-        if not 0 < self.contact_lost_force < self.contact_force <= self.align_force:
-            bad.append("contact_lost_force < contact_force <= align_force")
-        if not self.contact_force < self.approach_force:
-            bad.append("contact_force < approach_force")
-        if not self.align_force < self.force_limit - self.force_margin:
-            bad.append("align_force < force_limit - force_margin")
-        if bad:
-            raise ValueError(f"SupervisorConfig: invalid {', '.join(bad)}")
 
 
 @dataclass(frozen=True)
@@ -209,11 +169,7 @@ def _finite(x) -> bool:
 
 
 def _unit_canonical(q: FloatArray) -> tuple[float, float, float, float]:
-    a = np.asarray(q, dtype=float).reshape(4)
-    a = a / np.linalg.norm(a)
-    if a[0] < 0:
-        a = -a
-    return tuple(float(v) for v in a)
+    return tuple(float(v) for v in quat_canonical(quat_normalize(np.reshape(q, 4))))
 
 
 def _detect_fault(

@@ -11,7 +11,7 @@ Typed dataclasses for pydrake's ``yaml_load_typed`` (the ``drake_us.station.scen
       video:
         source: "0"                # device index, file or stream URL
         crop: [600, 200, 720, 640] # x, y, w, h on the scanner's screen (px)
-      watchdog: {ft_timeout_s: 0.05, video_timeout_s: 0.5, arm_status_timeout_s: 0.05}
+      watchdog: {arm_status_timeout_s: 0.05}
 
 This module deliberately does not use ``from __future__ import annotations``: pydrake's loader
 reads the dataclass field types.
@@ -69,9 +69,9 @@ class FtDriverConfig:
     sign: float = 1.0
     #: Calibration JSON written by ``drake-us ft-calibrate``; empty: no gravity compensation.
     calibration_path: str = ""
-    #: How often the Drake system polls the driver (Hz), and when a reading counts as stale (s).
+    #: How often the Drake system polls the driver (Hz). A reading counts as stale after the
+    #: scenario's ``controller.supervisor.ft_timeout`` (the one home of that limit).
     poll_rate_hz: float = 500.0
-    stale_after_s: float = 0.05
 
 
 @dc.dataclass
@@ -82,9 +82,9 @@ class VideoCaptureConfig:
     source: str = "0"
     #: [x, y, w, h] of the ultrasound image on the screen (px); empty: the whole frame.
     crop: list[int] = dc.field(default_factory=list)
-    #: Image rate of the Drake system (Hz): 10 Hz, the data set's rate.
+    #: Image rate of the Drake system (Hz): 10 Hz, the data set's rate. A frame counts as stale
+    #: after the scenario's ``controller.supervisor.image_timeout``.
     rate_hz: float = 10.0
-    stale_after_s: float = 0.5
     #: For files: start again at the end.
     loop: bool = False
     reconnect_after_s: float = 1.0
@@ -92,11 +92,13 @@ class VideoCaptureConfig:
 
 @dc.dataclass
 class WatchdogConfig:
-    """Stale-stream thresholds (s); any stale stream -> hold and retract."""
+    """Stale-stream thresholds (s); any stale stream -> hold and retract.
+
+    The F/T and video thresholds are the scenario's ``controller.supervisor.ft_timeout`` and
+    ``image_timeout`` (one home for each limit); the arm status's is here.
+    """
 
     arm_status_timeout_s: float = 0.05
-    ft_timeout_s: float = 0.05
-    video_timeout_s: float = 0.5
     startup_grace_s: float = 2.0
     latch: bool = True
     rate_hz: float = 100.0
@@ -148,7 +150,6 @@ def validate_hardware_config(c: HardwareConfig, where: str = "hardware") -> Hard
     if not 0 < ft.netft.port < 65536 or not 0 <= ft.netft.local_port < 65536:
         raise HardwareConfigError(f"{where}.ft.netft: port/local_port outside 0..65535")
     _positive(ft.poll_rate_hz, f"{where}.ft.poll_rate_hz")
-    _positive(ft.stale_after_s, f"{where}.ft.stale_after_s")
     try:
         make_mounting(ft)
     except ValueError as e:
@@ -158,10 +159,10 @@ def validate_hardware_config(c: HardwareConfig, where: str = "hardware") -> Hard
         raise HardwareConfigError(
             f"{where}.video.crop: [x, y, w, h] with x, y >= 0 and w, h > 0, got {v.crop}"
         )
-    for key in ("rate_hz", "stale_after_s", "reconnect_after_s"):
+    for key in ("rate_hz", "reconnect_after_s"):
         _positive(getattr(v, key), f"{where}.video.{key}")
     w = c.watchdog
-    for key in ("arm_status_timeout_s", "ft_timeout_s", "video_timeout_s", "rate_hz"):
+    for key in ("arm_status_timeout_s", "rate_hz"):
         _positive(getattr(w, key), f"{where}.watchdog.{key}")
     if not w.startup_grace_s >= 0:
         raise HardwareConfigError(f"{where}.watchdog.startup_grace_s: must be >= 0")
@@ -202,10 +203,13 @@ def load_calibration(
     return FtCalibration.load(p)
 
 
-def make_wrench_source(ft: FtDriverConfig, lcm_buses: typing.Mapping[str, object] | None = None):
+def make_wrench_source(ft: FtDriverConfig, lcm_buses: typing.Mapping[str, object] | None = None,
+                       *, stale_after_s: float):
     """A ``NetFtClient`` or ``LcmForceTorqueSource`` (not yet started) for the configuration.
 
-    ``lcm_buses`` maps bus names to ``DrakeLcmInterface`` objects (the station's LCM buses).
+    ``lcm_buses`` maps bus names to ``DrakeLcmInterface`` objects (the station's LCM buses);
+    ``stale_after_s``: a reading older than this is flagged stale (the supervisor's
+    ``ft_timeout``).
     """
     mounting = make_mounting(ft)
     if ft.protocol == "netft":
@@ -214,7 +218,7 @@ def make_wrench_source(ft: FtDriverConfig, lcm_buses: typing.Mapping[str, object
         n = ft.netft
         return NetFtClient(
             n.host, n.port, CountsScale(n.counts_per_force, n.counts_per_torque),
-            mounting=mounting, stale_after_s=ft.stale_after_s, restart_after_s=n.restart_after_s,
+            mounting=mounting, stale_after_s=stale_after_s, restart_after_s=n.restart_after_s,
             local_address=("0.0.0.0", n.local_port),
         )
     if ft.protocol == "lcm":
@@ -228,17 +232,18 @@ def make_wrench_source(ft: FtDriverConfig, lcm_buses: typing.Mapping[str, object
         # The station's LcmInterfaceSystem pumps the bus during simulation.
         return LcmForceTorqueSource(
             buses[ft.lcm.lcm_bus], ft.lcm.channel, mounting=mounting,
-            stale_after_s=ft.stale_after_s, handle_subscriptions=False,
+            stale_after_s=stale_after_s, handle_subscriptions=False,
         )
     raise HardwareConfigError(f"ft.protocol: 'netft' or 'lcm', got {ft.protocol!r}")
 
 
-def make_video_source(v: VideoCaptureConfig):
-    """A ``VideoCaptureSource`` (not yet opened) for the configuration."""
+def make_video_source(v: VideoCaptureConfig, *, stale_after_s: float):
+    """A ``VideoCaptureSource`` (not yet opened) for the configuration; a frame older than
+    ``stale_after_s`` is flagged stale (the supervisor's ``image_timeout``)."""
     from drake_us.hardware.video import CropRect, VideoCaptureSource
 
     crop = CropRect.from_sequence(v.crop) if v.crop else None
     return VideoCaptureSource(
-        v.source, crop, stale_after_s=v.stale_after_s, loop=v.loop,
+        v.source, crop, stale_after_s=stale_after_s, loop=v.loop,
         reconnect_after_s=v.reconnect_after_s,
     )

@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 
 import numpy as np
+from drake import lcmt_force_torque
 from numpy.typing import ArrayLike
 
 from drake_us.hardware.mounting import SensorMounting, WrenchSample
@@ -25,7 +26,6 @@ DEFAULT_CHANNEL = "FT_SENSOR"
 
 def make_force_torque_message(wrench: ArrayLike, timestamp_ms: int):
     """An ``lcmt_force_torque`` from a (6,) wrench (N, N·m) and a timestamp in milliseconds."""
-    from drake import lcmt_force_torque
 
     w = np.asarray(wrench, dtype=np.float64).reshape(-1)
     if w.shape != (6,) or not np.all(np.isfinite(w)):
@@ -80,7 +80,6 @@ class LcmForceTorqueSource:
         lcm.Subscribe(channel=channel, handler=self._on_message)
 
     def _on_message(self, data: bytes) -> None:
-        from drake import lcmt_force_torque
 
         try:
             msg = lcmt_force_torque.decode(data)

@@ -17,12 +17,13 @@ import time
 
 import numpy as np
 
+from drake_us.hardware.netft import CountsScale, MockNetFtServer
+
 
 def _serve(scale, host, port, rate_hz, wrench, paused, stop, address_queue) -> None:
     import os
     import signal
 
-    from drake_us.hardware.netft import CountsScale, MockNetFtServer
 
     # The parent owns this process's lifetime: a Ctrl-C or a TERM sent to the process group
     # must not kill it first; it ends on ``stop`` or when the parent is gone.
@@ -58,7 +59,6 @@ class ProcessNetFtServer:
 
     def __init__(self, scale=None, *, host: str = "127.0.0.1", port: int = 0,
                  rate_hz: float = 1000.0, timeout_s: float = 60.0) -> None:
-        from drake_us.hardware.netft import CountsScale
 
         scale = scale or CountsScale()
         ctx = mp.get_context("spawn")

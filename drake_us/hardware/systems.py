@@ -28,6 +28,13 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 from pydrake.systems.sensors import ImageGrey8U
 
+from drake_us.geometry import from_drake_transform
+from drake_us.hardware.config import (
+    load_calibration,
+    make_video_source,
+    make_wrench_source,
+    validate_hardware_config,
+)
 from drake_us.hardware.gravity import FtCalibration
 from drake_us.hardware.video import IMAGE_SIZE, VideoCaptureSource
 from drake_us.hardware.watchdog import LcmChannelMonitor, stale_streams, validate_timeouts
@@ -338,6 +345,8 @@ def AddHardwareSensors(
     pump_lcm: bool = False,
     base_dir=None,
     wait_on_init_s: float = 0.0,
+    ft_timeout_s: float,
+    video_timeout_s: float,
 ) -> HardwareSensors:
     """Adds the F/T driver, the video capture and the watchdog for a ``HardwareConfig``.
 
@@ -353,34 +362,32 @@ def AddHardwareSensors(
       base_dir: directory that a relative ``ft.calibration_path`` is relative to.
       wait_on_init_s: initialization waits up to this long (wall clock) for the first F/T reading
         and video frame, then fails naming the source (0: start with nothing received).
+      ft_timeout_s, video_timeout_s: staleness limits of the F/T reading and of the video frame
+        (s): the scenario's ``controller.supervisor.ft_timeout`` and ``image_timeout``, so the
+        drivers, the watchdog and the controller's supervisor agree.
     Wiring done here: each stream's ``age_s`` -> ``watchdog.<stream>_age_s``. Left to the caller:
     ``ft_sensor.pose_WT`` (the sensor's pose from the measured arm state), and exporting
     ``ft_sensor.wrench_T`` as ``ft.wrench_T``, ``video_capture.image`` as ``ultrasound.image`` and
     ``watchdog.hold`` to the controller. Subsystem names: ``ft_sensor``, ``video_capture``,
     ``arm_status_age``, ``watchdog``.
     """
-    from drake_us.hardware.config import (
-        load_calibration,
-        make_video_source,
-        make_wrench_source,
-        validate_hardware_config,
-    )
 
     validate_hardware_config(hw)
     ft = builder.AddSystem(ForceTorqueSensorSystem(
-        make_wrench_source(hw.ft, lcm_buses), load_calibration(hw.ft, base_dir),
+        make_wrench_source(hw.ft, lcm_buses, stale_after_s=ft_timeout_s),
+        load_calibration(hw.ft, base_dir),
         hw.ft.poll_rate_hz, wait_on_init_s,
     ))
     ft.set_name("ft_sensor")
     w = hw.watchdog
-    timeouts = {"ft": w.ft_timeout_s}
+    timeouts = {"ft": float(ft_timeout_s)}
     video = None
     if with_video:
-        source = make_video_source(hw.video)
+        source = make_video_source(hw.video, stale_after_s=video_timeout_s)
         source.open()  # configuration errors (no device, crop outside the frame) surface now
         video = builder.AddSystem(VideoCaptureSystem(source, hw.video.rate_hz, wait_on_init_s))
         video.set_name("video_capture")
-        timeouts["video"] = w.video_timeout_s
+        timeouts["video"] = float(video_timeout_s)
     arm = None
     if arm_status is not None:
         lcm, channel = arm_status
@@ -424,7 +431,6 @@ class SensorPoseFromJointPositions(LeafSystem):
 
     def __init__(self, plant, frame_T, frame_W=None):
         super().__init__()
-        from drake_us.geometry import from_drake_transform
 
         self._from = from_drake_transform
         self._plant = plant

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_us.control import Phase
+from drake_us.scan.metrics import geodesic_deg
 
 
 def _jsonable(x):
@@ -104,7 +105,6 @@ def plot_tracking(out_dir: str | Path, control: dict, force_limit: float) -> lis
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from drake_us.scan.metrics import geodesic_deg
 
     out = Path(out_dir)
     t = np.asarray(control["time"])

@@ -19,6 +19,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from pydrake.systems.sensors import ImageGrey8U, ImageLabel16I
 
 from drake_us.control import Phase
+from drake_us.ultrasound import kidney_fraction
 
 #: (name in the arrays, system key, port name): what ``add_scan_loggers`` records.
 CONTROL_SIGNALS = (
@@ -83,7 +84,6 @@ class FrameRecorder(LeafSystem):
                  video_path: str | Path | None = None, fps: float | None = None,
                  overlay: bool = True) -> None:
         super().__init__()
-        from drake_us.ultrasound import kidney_fraction
 
         self._kidney_fraction = kidney_fraction
         self._image = self.DeclareAbstractInputPort("image",

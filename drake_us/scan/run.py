@@ -4,7 +4,13 @@
 ``AddSkillScanController`` + loggers + frame recorder), runs approach → align → scan (the policy in
 the loop for ``duration_s``) → retract, writes the outputs to ``out_dir`` and returns a
 ``ScanResult``. ``main(argv)`` is the command line of ``sims/run_scan.py`` (``add_arguments`` /
-``register`` give the same options to other command lines).
+``run_args`` give the same options to ``drake-us scan``).
+
+The settings come from one typed scenario (``drake_us.station.load_scenario``): the command-line
+options are overrides of it (``--duration`` is ``controller.supervisor.scan_duration``,
+``--align`` ``controller.supervisor.align_duration``, ``--model`` ``skill.model``), and the
+diagram is built with ``AddSkillScanController(..., scenario=scenario)`` as a composing project
+would.
 
 Outputs in ``out_dir``: ``timeseries.h5`` (``drake_us.scan.outputs``), ``frames.mp4``,
 ``force.png``, ``orientation.png``, ``metrics.json`` (``drake_us.scan.metrics``), ``events.json``
@@ -20,14 +26,35 @@ import math
 import os
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
 
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_MODEL = REPO / "models" / "skills" / "default"
-DEFAULT_DEMOS = REPO / "data" / "benchmark.h5"
+from drake_us.cohort import CohortError, check_volunteer_id
+from drake_us.control import Phase
+from drake_us.demos.dataset import DemoDataset
+from drake_us.resources import default_model_dir
+from drake_us.scan.metrics import distribution_distance, scan_metrics
+from drake_us.scan.outputs import plot_tracking, write_metrics, write_timeseries
+from drake_us.scan.recording import FrameRecorder, add_scan_loggers, logs_to_arrays
+from drake_us.skills import ModelLoadError
+from drake_us.station import (
+    MakeScanStation,
+    ScenarioError,
+    dump_scenario,
+    load_scenario,
+    seed_station_context,
+)
+from drake_us.station.visualization import make_meshcat, save_recording
+from drake_us.systems.controller import DIAGNOSTICS
+from drake_us.systems.scan import AddSkillScanController, load_skill_model
+
+#: The demonstrations for the distribution distance, if present (relative to the working
+#: directory: where ``drake-us dataset generate --out data/benchmark.h5`` writes them).
+DEFAULT_DEMOS = Path("data") / "benchmark.h5"
 #: Demonstration frames before this time (s) are the protocol's vertical alignment (3–5 s);
 #: the distribution distance compares the closed-loop scan phase with the rest.
 DEMO_ALIGN_S = 5.0
@@ -46,11 +73,12 @@ class ScanOptions:
     volunteer: int = 13
     #: Length of the SCAN phase (s).
     duration_s: float = 60.0
-    #: Scenario file or name in systems/ and dotted key=value overrides.
+    #: Scenario file or name of a shipped one, and dotted key=value overrides.
     scenario: str = "sim"
     scenario_text: str = "{}"
     overrides: list[str] = field(default_factory=list)
-    model_dir: str | Path = DEFAULT_MODEL
+    #: Skill model directory; None: the scenario's ``skill.model`` (empty: the shipped model).
+    model_dir: str | Path | None = None
     out_dir: str | Path = "runs/scan"
     #: Headless: no live viewer; with Meshcat on, the run is recorded to meshcat.html.
     headless: bool = False
@@ -64,8 +92,6 @@ class ScanOptions:
     #: Simulator target realtime rate (0: as fast as possible).
     realtime_rate: float = 0.0
     progress: bool = True
-    #: torch threads for the encoder (1 is fastest at batch one).
-    torch_threads: int = 1
 
 
 @dataclass
@@ -81,7 +107,6 @@ class ScanResult:
 
 
 def _check_options(o: ScanOptions) -> None:
-    from drake_us.cohort import CohortError, check_volunteer_id
 
     try:
         check_volunteer_id(o.volunteer, "--volunteer")
@@ -92,30 +117,33 @@ def _check_options(o: ScanOptions) -> None:
         raise ScanError(f"--duration must be a positive number of seconds, got {o.duration_s}")
     if not (math.isfinite(o.align_s) and o.align_s > 0):
         raise ScanError(f"--align must be a positive number of seconds, got {o.align_s}")
-    model = Path(o.model_dir)
-    if not model.is_dir():
-        hint = " (the shipped default model is made by `drake-us train`; pass --model DIR)" \
-            if model == DEFAULT_MODEL else ""
-        raise ScanError(f"--model {model}: no such model directory{hint}")
+    if o.model_dir is not None and not Path(o.model_dir).is_dir():
+        raise ScanError(f"--model {o.model_dir}: no such model directory")
     if o.demos_data is not None and not Path(o.demos_data).is_file():
         raise ScanError(f"--demos-data {o.demos_data}: no such file")
 
 
-def _load_scenario(o: ScanOptions):
-    from drake_us.station import ScenarioError, load_scenario
+def scenario_overrides(o: ScanOptions) -> list[str]:
+    """The scenario overrides the options stand for (after the user's own ``--set``)."""
+    out = [*o.overrides, f"volunteer={int(o.volunteer)}",
+           f"controller.supervisor.scan_duration={float(o.duration_s)!r}",
+           f"controller.supervisor.align_duration={float(o.align_s)!r}"]
+    if o.model_dir is not None:
+        out.append(f"skill.model={json.dumps(str(o.model_dir))}")
+    return out
 
+
+def _load_scenario(o: ScanOptions):
     try:
         return load_scenario(o.scenario, scenario_text=o.scenario_text,
-                             overrides=[*o.overrides, f"volunteer={int(o.volunteer)}"])
+                             overrides=scenario_overrides(o))
     except ScenarioError as e:
         raise ScanError(f"--scenario {o.scenario}: {e}") from None
 
 
-def _load_model(o: ScanOptions):
-    from drake_us.skills import ModelLoadError, SkillModel
-
+def _load_model(scenario):
     try:
-        return SkillModel.load(o.model_dir, num_threads=o.torch_threads)
+        return load_skill_model(scenario.skill)
     except ModelLoadError as e:
         raise ScanError(f"--model: {e}") from None
 
@@ -123,7 +151,6 @@ def _load_model(o: ScanOptions):
 def demo_w(path: str | Path, volunteer: int, align_s: float = DEMO_ALIGN_S) -> list[np.ndarray]:
     """The volunteer's demonstrations in ``path`` as ``w = (quat, wrench)`` [T_i, 10] each,
     frames before ``align_s`` dropped (empty list if the file holds none of theirs)."""
-    from drake_us.demos.dataset import DemoDataset
 
     out = []
     with DemoDataset(path) as ds:
@@ -141,31 +168,18 @@ def demo_w(path: str | Path, volunteer: int, align_s: float = DEMO_ALIGN_S) -> l
 
 def build_scan_diagram(scenario, model, options: ScanOptions, meshcat=None,
                        video_path: Path | None = None):
-    """(diagram, parts) with parts: station, systems, sinks, recorder, config."""
-    from pydrake.systems.framework import DiagramBuilder
+    """(diagram, parts) with parts: station, systems, sinks, recorder, scenario.
 
-    from drake_us.control import SupervisorConfig
-    from drake_us.scan.recording import FrameRecorder, add_scan_loggers
-    from drake_us.station import MakeScanStation
-    from drake_us.systems.controller import ScanControllerConfig
-    from drake_us.systems.scan import AddSkillScanController, SkillScanConfig
-
-    sup = SupervisorConfig(align_duration=float(options.align_s),
-                           scan_duration=float(options.duration_s))
-    hw = getattr(scenario, "hardware", None)
-    if hw is not None:
-        # Real streams arrive with jitter: the staleness limits are the hardware watchdog's.
-        sup = replace(sup, ft_timeout=float(hw.watchdog.ft_timeout_s),
-                      image_timeout=float(hw.watchdog.video_timeout_s))
-    ctl_cfg = replace(ScanControllerConfig(), supervisor=sup)
-    cfg = SkillScanConfig(controller=ctl_cfg)
+    The controller and the skill take their settings from ``scenario`` (its ``controller:`` and
+    ``skill:`` sections), exactly as ``AddSkillScanController(..., scenario=...)`` does for any
+    composing project."""
     builder = DiagramBuilder()
     station = builder.AddSystem(MakeScanStation(scenario, meshcat))
     station.set_name("station")
-    systems = AddSkillScanController(builder, station, model, config=cfg)
-    sinks = add_scan_loggers(builder, station, systems, ctl_cfg.period_s)
+    systems = AddSkillScanController(builder, station, model, scenario=scenario)
+    sinks = add_scan_loggers(builder, station, systems, scenario.controller.period_s)
     period = systems.encoder.period_s
-    rec = builder.AddSystem(FrameRecorder(period, cfg.encoder_offset_s, video_path))
+    rec = builder.AddSystem(FrameRecorder(period, scenario.skill.encoder_offset_s, video_path))
     rec.set_name("frame_recorder")
     builder.Connect(station.GetOutputPort("ultrasound.image"), rec.GetInputPort("image"))
     builder.Connect(station.GetOutputPort("ultrasound.labels"), rec.GetInputPort("labels"))
@@ -175,7 +189,7 @@ def build_scan_diagram(scenario, model, options: ScanOptions, meshcat=None,
     diagram = builder.Build()
     diagram.set_name("closed_loop_scan")
     return diagram, {"station": station, "systems": systems, "sinks": sinks, "recorder": rec,
-                     "config": cfg}
+                     "scenario": scenario}
 
 
 def _progress_line(t, t_max, phase, fz, rtf) -> str:
@@ -184,15 +198,12 @@ def _progress_line(t, t_max, phase, fz, rtf) -> str:
 
 def simulate_scan(diagram, parts, scenario, options: ScanOptions, out=sys.stderr) -> dict:
     """Runs until the supervisor is DONE (or the time bound); returns timing figures."""
-    from pydrake.systems.analysis import Simulator
 
-    from drake_us.control import Phase
-    from drake_us.station import seed_station_context
 
-    sup = parts["config"].controller.supervisor
+    sup = parts["scenario"].controller.supervisor
     ctl = parts["systems"].controller
     station = parts["station"]
-    t_max = (sup.approach_timeout + sup.align_duration + float(options.duration_s)
+    t_max = (sup.approach_timeout + sup.align_duration + float(sup.scan_duration)
              + sup.hold_duration + sup.retract_timeout + 1.0)
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
@@ -232,7 +243,7 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
     """Validates, builds, simulates, writes the outputs and returns the metrics."""
     _check_options(options)
     scenario = _load_scenario(options)
-    model = _load_model(options)
+    model = _load_model(scenario)
     out_dir = Path(options.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     notes: list[str] = []
@@ -249,7 +260,6 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
     if not options.meshcat:
         scenario.meshcat.enabled = False  # else the station makes its own
     if options.meshcat and scenario.meshcat.enabled:
-        from drake_us.station.visualization import make_meshcat
 
         meshcat = make_meshcat(scenario.meshcat)
         # Recorded live or headless; the file can be watched offline after the run.
@@ -268,20 +278,15 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
     if video_path is not None and rec.video_error is None:
         files["video"] = video_path
     if meshcat is not None:
-        from drake_us.station.visualization import save_recording
 
         files["meshcat"] = save_recording(meshcat, scenario.meshcat.html_path)
 
-    from drake_us.scan.metrics import distribution_distance, scan_metrics
-    from drake_us.scan.outputs import plot_tracking, write_metrics, write_timeseries
-    from drake_us.scan.recording import logs_to_arrays
-    from drake_us.systems.controller import DIAGNOSTICS
 
     control = logs_to_arrays(parts["sinks"], timing["context"])
     control["quat"] = np.asarray(control["pose"])[:, :4]
     control["policy_fz"] = np.asarray(control["policy_wrench"])[:, 2]
     frames = rec.arrays()
-    sup = parts["config"].controller.supervisor
+    sup = scenario.controller.supervisor
     m = scan_metrics(control, frames, contact_force_N=sup.contact_lost_force,
                      fz_clip=(sup.contact_force, sup.force_limit - sup.force_margin))
     m["volunteer"] = int(options.volunteer)
@@ -321,7 +326,7 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
         demos = demo_w(demos_path, options.volunteer)
         scan = np.asarray(control["phase"]).round() == 2
         step = max(1, int(round(parts["systems"].encoder.period_s
-                                / parts["config"].controller.period_s)))
+                                / scenario.controller.period_s)))
         w_loop = np.concatenate([control["quat"], control["wrench"]], axis=1)[scan][::step]
         if not demos:
             notes.append(f"distribution distance skipped: {demos_path} has no demonstrations "
@@ -335,7 +340,8 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
 
     files["timeseries"] = write_timeseries(
         out_dir / "timeseries.h5", control, frames,
-        {"volunteer": int(options.volunteer), "model": str(options.model_dir),
+        {"volunteer": int(options.volunteer),
+         "model": str(scenario.skill.model or default_model_dir()),
          "scenario": _dump(scenario), "metrics": m}, DIAGNOSTICS)
     pf, po = plot_tracking(out_dir, control, sup.force_limit)
     files["force_plot"], files["orientation_plot"] = pf, po
@@ -346,7 +352,6 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
 
 
 def _dump(scenario) -> str:
-    from drake_us.station import dump_scenario
 
     return dump_scenario(scenario)
 
@@ -396,8 +401,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="YAML snippet merged over the scenario")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="KEY=VALUE", help="override a scenario field (repeatable)")
-    parser.add_argument("--model", default=str(DEFAULT_MODEL),
-                        help="skill model directory (default: models/skills/default)")
+    parser.add_argument("--model", default=None,
+                        help="skill model directory (default: the scenario's skill.model; "
+                             "empty there: the shipped model)")
     parser.add_argument("--headless", action="store_true",
                         help="no live viewer; record Meshcat to OUT/meshcat.html")
     parser.add_argument("--no-meshcat", action="store_true", help="no Meshcat at all")
@@ -424,7 +430,7 @@ def options_from_args(args: argparse.Namespace) -> ScanOptions:
     )
 
 
-def _run_args(args: argparse.Namespace) -> int:
+def run_args(args: argparse.Namespace) -> int:
     os.environ.setdefault("DRAKE_ALLOW_NETWORK", "lcm:meshcat")
     result = run_scan(options_from_args(args))
     print(summary(result))
@@ -438,23 +444,7 @@ def main(argv: list[str] | None = None, prog: str = "run_scan.py") -> int:
     add_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        return _run_args(args)
+        return run_args(args)
     except ScanError as e:
         print(f"{prog}: error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
-
-
-def register(subparsers) -> None:
-    """``drake-us scan`` (for a ``drake_us/cli/scan.py`` that calls this)."""
-    from drake_us.cli import CliError
-
-    p = subparsers.add_parser("scan", help="closed-loop scan of one volunteer (sims/run_scan.py)")
-    add_arguments(p)
-
-    def func(args):
-        try:
-            return _run_args(args)
-        except ScanError as e:
-            raise CliError(" ".join(str(e).split())) from None
-
-    p.set_defaults(func=func)

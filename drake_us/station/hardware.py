@@ -53,16 +53,33 @@ import time
 from pathlib import Path
 
 import numpy as np
+from drake import lcmt_iiwa_command, lcmt_iiwa_status
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import SceneGraph
+from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
+from pydrake.lcm import DrakeLcm
+from pydrake.manipulation import (
+    IiwaCommandSender,
+    IiwaControlMode,
+    IiwaStatusReceiver,
+    ParseIiwaControlMode,
+)
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import ContactResults, MultibodyPlant
-from pydrake.multibody.tree import FixedOffsetFrame, JacobianWrtVariable
+from pydrake.multibody.tree import BodyIndex, FixedOffsetFrame
 from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, Multiplexer
+from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from pydrake.systems.sensors import ImageLabel16I
 
-from drake_us.station.scenario import Scenario, validate_scenario
+from drake_us.arm import add_arm, dls_ik, make_arm_plant, solve_start_pose
+from drake_us.geometry import quat_normalize, to_drake_transform
+from drake_us.hardware.lcm_relay import LcmValidatingRelay, check_iiwa_status
+from drake_us.hardware.systems import AddHardwareSensors
+from drake_us.station.patient import default_patient, start_pose_world
+from drake_us.station.scenario import Scenario, StationError, validate_scenario
+from drake_us.station.visualization import add_commanded_pose_sink, make_meshcat
+from drake_us.systems.frame_pose import RelativeFramePose
 
 #: Output ports the hardware station has beyond the simulated station's.
 HARDWARE_ONLY_OUTPUTS = (
@@ -105,26 +122,14 @@ def retract_configuration(
     ``arm_plant``: the arm + probe-holder model (``make_arm_plant``); ``context`` its scratch
     context (overwritten). Returns ``q`` itself for a zero distance.
     """
-    from drake_us.station.force_control import pose_error
-
     q = np.asarray(q, dtype=np.float64).copy()
     if distance_m <= 0:
         return q
     P = arm_plant.GetFrameByName("probe_face")
-    W = arm_plant.world_frame()
-    lo, hi = arm_plant.GetPositionLowerLimits(), arm_plant.GetPositionUpperLimits()
     arm_plant.SetPositions(context, q)
     X_target = P.CalcPoseInWorld(context).multiply(RigidTransform([0.0, 0.0, -distance_m]))
-    for _ in range(iterations):
-        arm_plant.SetPositions(context, q)
-        e = pose_error(X_target, P.CalcPoseInWorld(context))
-        if np.linalg.norm(e) < 1e-7:
-            break
-        J = arm_plant.CalcJacobianSpatialVelocity(
-            context, JacobianWrtVariable.kQDot, P, np.zeros(3), W, W
-        )
-        q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), e), lo, hi)
-    return q
+    return dls_ik(arm_plant, context, q, X_target, iterations=iterations, damping=damping,
+                  tolerance=1e-7, clip_to_limits=True)
 
 
 # --------------------------------------------------------------------------- systems
@@ -221,7 +226,6 @@ class BodyPosesFromPositions(LeafSystem):
 
 
 def _body_indices(plant: MultibodyPlant):
-    from pydrake.multibody.tree import BodyIndex
 
     return [BodyIndex(i) for i in range(plant.num_bodies())]
 
@@ -262,21 +266,17 @@ class RealtimePacer(LeafSystem):
 def _scan_frame(scenario: Scenario, patient) -> RigidTransform:
     hw = scenario.hardware
     if hw.scan_frame_W:
-        from drake_us.geometry import quat_normalize, to_drake_transform
 
         X = hw.scan_frame_W
         return to_drake_transform(quat_normalize(X[:4]), X[4:])
-    from drake_us.station.station import _default_patient, start_pose_world
 
-    return start_pose_world(scenario.volunteer, patient or _default_patient(scenario.volunteer))
+    return start_pose_world(scenario.volunteer, patient or default_patient(scenario.volunteer))
 
 
 def add_lcm_buses(builder: DiagramBuilder, lcm_buses) -> dict:
     """A ``DrakeLcm`` per configured bus (None: opted out), each pumped by an
     ``LcmInterfaceSystem`` named ``lcm_<bus>`` in ``builder`` (as Drake's ``ApplyLcmBusConfig``,
     but returning the ``DrakeLcm`` objects, which can also be subscribed to from Python)."""
-    from pydrake.lcm import DrakeLcm
-    from pydrake.systems.lcm import LcmInterfaceSystem
 
     out = {}
     for name, params in lcm_buses.items():
@@ -293,7 +293,6 @@ def make_hardware_model_plant(X_WS: RigidTransform, q0: np.ndarray,
     """The hardware station's kinematic model: arm + probe holder, frame ``S`` at ``X_WS`` on the
     world, arm default positions ``q0`` (rad). Gravity is off: placed in a diagram it is never
     driven and stays at ``q0``. Registered with ``scene_graph`` if given (for drawing)."""
-    from drake_us.station.station import add_arm
 
     plant = MultibodyPlant(0.0 if scene_graph is not None else 0.1)
     if scene_graph is not None:
@@ -323,25 +322,10 @@ def MakeHardwareStation(
         created on localhost.
       patient: the anatomy patient, used only to place S when ``hardware.scan_frame_W`` is empty.
       base_dir: a relative ``hardware.ft.calibration_path`` is relative to it (default: the
-        repository root, where ``systems/`` lies).
+        current working directory).
     Ports and subsystems: the module docstring.
     """
-    from drake import lcmt_iiwa_command, lcmt_iiwa_status
-    from pydrake.manipulation import (
-        IiwaCommandSender,
-        IiwaControlMode,
-        IiwaStatusReceiver,
-        ParseIiwaControlMode,
-    )
-    from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
-    from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
-    from drake_us.hardware.lcm_relay import LcmValidatingRelay, check_iiwa_status
-    from drake_us.hardware.systems import AddHardwareSensors
-    from drake_us.station.scenario import SCENARIO_DIR
-    from drake_us.station.station import StationError, make_arm_plant, solve_start_pose
-    from drake_us.station.visualization import add_commanded_pose_sink
-    from drake_us.systems.frame_pose import RelativeFramePose
 
     validate_scenario(scenario)
     hw = scenario.hardware
@@ -351,7 +335,7 @@ def MakeHardwareStation(
             "(see systems/hardware.yaml)"
         )
     if base_dir is None:
-        base_dir = SCENARIO_DIR.parent
+        base_dir = Path.cwd()
     drv = scenario.iiwa_driver
     try:
         mode = ParseIiwaControlMode(drv.control_mode)
@@ -435,7 +419,9 @@ def MakeHardwareStation(
     try:
         sensors = AddHardwareSensors(builder, hw, lcm_by_name,
                                      arm_status=(lcm, relay.relayed_channel),
-                                     base_dir=base_dir, wait_on_init_s=arm.wait_for_status_s)
+                                     base_dir=base_dir, wait_on_init_s=arm.wait_for_status_s,
+                                     ft_timeout_s=scenario.controller.supervisor.ft_timeout,
+                                     video_timeout_s=scenario.controller.supervisor.image_timeout)
     except Exception as e:
         raise HardwareStationError(f"hardware: {' '.join(str(e).split())}") from None
     ft, video, wd = sensors.ft, sensors.video, sensors.watchdog
@@ -477,11 +463,9 @@ def MakeHardwareStation(
                     scene_graph.get_source_pose_port(vis_plant.get_source_id()))
     builder.ExportOutput(scene_graph.get_query_output_port(), "scene_graph.query")
     if meshcat is None and scenario.meshcat.enabled:
-        from drake_us.station.visualization import make_meshcat
 
         meshcat = make_meshcat(scenario.meshcat)
     if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams, Role
 
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, MeshcatVisualizerParams(
             role=Role.kIllustration, publish_period=scenario.meshcat.publish_period_s))

@@ -31,8 +31,11 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
 
+from drake_us.anatomy import make_patient
 from drake_us.cohort import Volunteer, volunteer
+from drake_us.ultrasound import ProbeSpec, UltrasoundSimulator
 
 #: Mattress top height in the world (m): the arm is mounted on a stand beside the bed.
 BED_TOP_Z = -0.20
@@ -121,3 +124,19 @@ def breathing_displacement(t: np.ndarray | float, amplitude_m: float, period_s: 
     """Outward skin displacement (m) and its rate (m/s) at time t (s): A(1 − cos 2πt/T)/2."""
     w = 2.0 * np.pi / period_s
     return 0.5 * amplitude_m * (1.0 - np.cos(w * t)), 0.5 * amplitude_m * w * np.sin(w * t)
+
+
+def start_pose_world(volunteer_id: int, patient=None) -> RigidTransform:
+    """X_WP of the vertical start pose: P = S, probe face on the skin at the scan site."""
+    X = scan_frame_in_world(volunteer_id, patient)
+    return RigidTransform(RotationMatrix(X[:3, :3]), X[:3, 3])
+
+
+def default_patient(volunteer_id: int):
+    """The anatomy's patient of a volunteer (``drake_us.anatomy.make_patient``)."""
+    return make_patient(volunteer_id)
+
+
+def default_renderer(patient) -> UltrasoundSimulator:
+    """The station's default image source: the B-mode simulator with the default probe."""
+    return UltrasoundSimulator(patient, ProbeSpec())

@@ -6,7 +6,15 @@ either our own dataclasses or Drake's serialisable config structs (``MultibodyPl
 YAML snippet (the ``--scenario_text`` of hardware_sim) or by dotted ``key=value`` pairs from the
 command line.
 
-Scenario files live in the repository's top-level ``systems/`` folder (``sim.yaml``, ``ci.yaml``).
+The shipped scenario files (``sim.yaml``, ``ci.yaml``, ``hardware.yaml``) are package data
+(``drake_us.resources.scenario_dir()``; their source is the repository's top-level ``systems/``);
+a bare name such as ``"ci"`` loads one of them.
+
+Sections: the station (plant, arm driver, patient, probe, F/T sensor, Meshcat, LCM buses), the
+``hardware:`` drivers (absent: simulation), ``controller:`` (the MPC, the supervisor with its force
+and staleness limits, the target filter: ``drake_us.control.config``) and ``skill:`` (model and
+rates: ``drake_us.systems.config``). Each limit has one home here, and everything that needs it
+reads it from the scenario.
 
 All quantities are SI (m, s, N, N·m, Pa, Hz). This module deliberately does not use
 ``from __future__ import annotations``: pydrake's loader reads the dataclass field types.
@@ -25,14 +33,18 @@ from pydrake.manipulation import IiwaDriver
 from pydrake.multibody.plant import MultibodyPlantConfig
 
 from drake_us.cohort import CohortError, check_volunteer_id
+from drake_us.control.config import ScanControllerConfig
 from drake_us.hardware.config import HardwareConfig, HardwareConfigError, validate_hardware_config
-
-#: The repository's scenario folder (``systems/`` at the top level).
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "systems"
+from drake_us.resources import scenario_dir, scenario_names
+from drake_us.systems.config import SkillConfig
 
 
 class ScenarioError(ValueError):
     """A scenario file or override is malformed; the message names the file/key."""
+
+
+class StationError(RuntimeError):
+    """The station cannot be built (e.g. the start pose is unreachable); the message says why."""
 
 
 def _default_plant_config() -> MultibodyPlantConfig:
@@ -150,6 +162,10 @@ class Scenario:
     #: Hardware drivers (``systems/hardware.yaml``); present: ``MakeScanStation`` builds the
     #: hardware station (drake_us.station.hardware), absent (null): the simulation.
     hardware: typing.Optional[HardwareConfig] = None  # noqa: UP045 - read by pydrake's loader
+    #: The scan controller: MPC, supervisor (force limit, F/T and image staleness), target filter.
+    controller: ScanControllerConfig = dc.field(default_factory=ScanControllerConfig)
+    #: The learned skill in the loop: model directory and sampling.
+    skill: SkillConfig = dc.field(default_factory=SkillConfig)
 
 
 def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
@@ -207,6 +223,11 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
             validate_hardware_config(s.hardware, where="hardware")
         except HardwareConfigError as e:
             raise ScenarioError(f"{where}: {e}") from None
+    for key, section in (("controller", s.controller), ("skill", s.skill)):
+        try:
+            section.validate()
+        except ValueError as e:
+            raise bad(key, str(e)) from None
     return s
 
 
@@ -219,15 +240,16 @@ def load_scenario(
     """Loads a scenario: defaults, then ``filename`` (YAML), then ``scenario_text`` (YAML), then
     dotted ``key=value`` overrides (``patient.breathing.amplitude_m=0``; values parsed as YAML).
 
-    A bare name such as ``"ci"`` means ``systems/ci.yaml``.
+    A bare name such as ``"ci"`` means the shipped ``ci.yaml`` (``drake_us.resources``).
     """
     scenario = Scenario()
     if filename is not None:
         path = Path(filename)
         if not path.suffix and not path.exists():
-            path = SCENARIO_DIR / f"{path}.yaml"
+            path = scenario_dir() / f"{path}.yaml"
         if not path.exists():
-            raise ScenarioError(f"scenario file {path} does not exist")
+            raise ScenarioError(f"scenario file {path} does not exist (shipped scenarios: "
+                                f"{', '.join(scenario_names())})")
         scenario = _load(filename=str(path), defaults=scenario, where=str(path))
     if scenario_text.strip() not in ("", "{}"):
         scenario = _load(data=scenario_text, defaults=scenario, where="scenario_text")
@@ -271,7 +293,8 @@ def dump_scenario(scenario: Scenario) -> str:
 def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     """Adds ``--scenario FILE|NAME``, ``--scenario_text YAML`` and ``--set key=value``."""
     parser.add_argument(
-        "--scenario", default="sim", help="scenario YAML file or name in systems/ (default: sim)"
+        "--scenario", default="sim",
+        help="scenario YAML file, or the name of a shipped one: sim, ci, hardware (default: sim)"
     )
     parser.add_argument(
         "--scenario_text", default="{}", help="YAML snippet merged over the scenario file"

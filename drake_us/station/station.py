@@ -32,12 +32,10 @@ Outputs
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-from pydrake.common import RandomDistribution
+from pydrake.common import RandomDistribution, RandomGenerator
 from pydrake.geometry import (
     AddCompliantHydroelasticProperties,
     AddContactMaterial,
@@ -48,8 +46,6 @@ from pydrake.geometry import (
 )
 from pydrake.manipulation import SimIiwaDriver
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.multibody.inverse_kinematics import InverseKinematics
-from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import (
     AddMultibodyPlant,
     CoulombFriction,
@@ -61,7 +57,6 @@ from pydrake.multibody.tree import (
     PrismaticJoint,
     SpatialInertia,
 )
-from pydrake.solvers import Solve
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import (
     Adder,
@@ -72,106 +67,44 @@ from pydrake.systems.primitives import (
 )
 from pydrake.systems.sensors import Accelerometer, Gyroscope
 
+from drake_us.arm import (
+    BED_URL,
+    add_arm,
+    default_arm_positions,
+    make_arm_plant,
+    make_parser,
+    solve_start_pose,
+)
+from drake_us.station.hardware import MakeHardwareStation
 from drake_us.station.patient import (
     BED_TOP_Z,
     ContactLaw,
+    default_patient,
+    default_renderer,
     matched_torso,
     scan_frame_in_world,
+    start_pose_world,
 )
-from drake_us.station.scenario import Scenario, validate_scenario
+from drake_us.station.scenario import Scenario, StationError, validate_scenario
+from drake_us.station.visualization import (
+    add_commanded_pose_sink,
+    add_station_visualization,
+    make_meshcat,
+)
 from drake_us.systems.frame_pose import RelativeFramePose
 from drake_us.systems.ft_sensor import FtSensor
 from drake_us.systems.ultrasound_probe import UltrasoundProbe
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models" / "urdf"
-IIWA_URDF = MODELS_DIR / "iiwa14.urdf"
-PROBE_HOLDER_URDF = MODELS_DIR / "probe_holder.urdf"
-BED_URDF = MODELS_DIR / "bed.urdf"
+__all__ = [
+    "MakeScanStation", "StationError", "FACE_SIZE_M", "FACE_AREA_M2", "add_patient",
+    "add_breathing_source", "station_start_positions", "seed_station_context",
+    # the arm model and the start pose, re-exported for station users
+    "add_arm", "make_arm_plant", "make_parser", "solve_start_pose", "start_pose_world",
+]
 
 #: Probe-face contact footprint (m): array x elevation, as in models/urdf/probe_face.obj.
 FACE_SIZE_M = (0.065, 0.02)
 FACE_AREA_M2 = FACE_SIZE_M[0] * FACE_SIZE_M[1]
-#: Joint-space seed for the start-pose IK: elbow up, probe pointing down in front of the robot.
-IK_SEED = np.array([0.0, 0.6, 0.0, -1.5, 0.0, 1.05, 0.0])
-
-
-class StationError(RuntimeError):
-    """The station cannot be built (e.g. the start pose is unreachable); the message says why."""
-
-
-# --------------------------------------------------------------------------- arm model
-
-
-def make_parser(plant: MultibodyPlant) -> Parser:
-    """A Parser for our own models that never reaches the network.
-
-    With ``DRAKE_ALLOW_NETWORK`` set without ``package_map`` (tests, CI), constructing a Parser
-    fails because its default package map registers the remote ``drake_models`` package. We allow
-    it for the construction only, then remove ``drake_models`` from the map, so a stray
-    ``package://drake_models/...`` fails at once as an unknown package instead of downloading.
-    """
-    old = os.environ.get("DRAKE_ALLOW_NETWORK")
-    if old is not None and "package_map" not in old.split(":"):
-        os.environ["DRAKE_ALLOW_NETWORK"] = f"{old}:package_map" if old else "package_map"
-    try:
-        parser = Parser(plant)
-    finally:
-        if old is not None:
-            os.environ["DRAKE_ALLOW_NETWORK"] = old
-    if parser.package_map().Contains("drake_models"):
-        parser.package_map().Remove("drake_models")
-    return parser
-
-
-def add_arm(plant: MultibodyPlant) -> tuple:
-    """Adds the iiwa (base welded at the world origin) and the probe holder (welded to the flange).
-
-    Returns (iiwa ModelInstanceIndex, probe-holder ModelInstanceIndex).
-    """
-    parser = make_parser(plant)
-    (iiwa,) = parser.AddModels(str(IIWA_URDF))
-    (holder,) = parser.AddModels(str(PROBE_HOLDER_URDF))
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0", iiwa))
-    plant.WeldFrames(
-        plant.GetFrameByName("iiwa_link_ee", iiwa),
-        plant.GetFrameByName("probe_holder_base", holder),
-    )
-    return iiwa, holder
-
-
-def make_arm_plant() -> MultibodyPlant:
-    """A finalized continuous plant with only the arm and the probe holder (control, IK)."""
-    plant = MultibodyPlant(0.0)
-    add_arm(plant)
-    plant.Finalize()
-    return plant
-
-
-def solve_start_pose(
-    arm_plant: MultibodyPlant,
-    X_WP: RigidTransform,
-    q_seed: np.ndarray = IK_SEED,
-    position_tol_m: float = 1e-4,
-    angle_tol_rad: float = 1e-3,
-) -> tuple[np.ndarray, bool]:
-    """Joint positions placing the probe face P at ``X_WP`` within joint limits.
-
-    Returns (q (7,), success). Uses Drake's InverseKinematics (joint limits enforced) with a
-    quadratic pull toward ``q_seed`` so the elbow stays up.
-    """
-    ik = InverseKinematics(arm_plant, with_joint_limits=True)
-    P = arm_plant.GetFrameByName("probe_face")
-    tol = np.full(3, position_tol_m)
-    ik.AddPositionConstraint(P, np.zeros(3), arm_plant.world_frame(), X_WP.translation() - tol,
-                             X_WP.translation() + tol)
-    ik.AddOrientationConstraint(arm_plant.world_frame(), X_WP.rotation(), P,
-                                RotationMatrix(), angle_tol_rad)
-    q = ik.q()
-    prog = ik.get_mutable_prog()
-    prog.AddQuadraticErrorCost(np.eye(len(q)), q_seed, q)
-    prog.SetInitialGuess(q, q_seed)
-    result = Solve(prog)
-    return result.GetSolution(q), bool(result.is_success())
 
 
 # --------------------------------------------------------------------------- patient
@@ -258,24 +191,6 @@ def add_breathing_source(builder: DiagramBuilder, amplitude_m: float, period_s: 
 # --------------------------------------------------------------------------- the station
 
 
-def _default_patient(volunteer_id: int):
-    from drake_us.anatomy import make_patient
-
-    return make_patient(volunteer_id)
-
-
-def _default_renderer(patient):
-    from drake_us.ultrasound import ProbeSpec, UltrasoundSimulator
-
-    return UltrasoundSimulator(patient, ProbeSpec())
-
-
-def start_pose_world(volunteer_id: int, patient=None) -> RigidTransform:
-    """X_WP of the vertical start pose: P = S, probe face on the skin at the scan site."""
-    X = scan_frame_in_world(volunteer_id, patient)
-    return RigidTransform(RotationMatrix(X[:3, :3]), X[:3, 3])
-
-
 def MakeScanStation(
     scenario: Scenario,
     meshcat=None,
@@ -307,19 +222,17 @@ def MakeScanStation(
     if hardware is None:
         hardware = scenario.hardware is not None
     if hardware:
-        from drake_us.station.hardware import MakeHardwareStation
-
         return MakeHardwareStation(scenario, meshcat, patient=patient)
     if patient is None:
-        patient = _default_patient(scenario.volunteer)
+        patient = default_patient(scenario.volunteer)
     if renderer is None:
-        renderer = _default_renderer(patient)
+        renderer = default_renderer(patient)
 
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     iiwa, holder = add_arm(plant)
     X_WS0 = start_pose_world(scenario.volunteer, patient)
-    bed = make_parser(plant).AddModels(str(BED_URDF))[0]
+    bed = make_parser(plant).AddModels(url=BED_URL)[0]
     X = scan_frame_in_world(scenario.volunteer, patient)
     plant.WeldFrames(
         plant.world_frame(), plant.GetFrameByName("bed", bed),
@@ -433,19 +346,13 @@ def MakeScanStation(
     builder.ExportOutput(scene_graph.get_query_output_port(), "scene_graph.query")
 
     if meshcat is None and scenario.meshcat.enabled:
-        from drake_us.station.visualization import make_meshcat
-
         meshcat = make_meshcat(scenario.meshcat)
     if meshcat is not None:
-        from drake_us.station.visualization import add_station_visualization
-
         add_station_visualization(
             builder, plant, scene_graph, meshcat, scenario.meshcat, handles.frame_S, P,
             us, renderer,
         )
     else:
-        from drake_us.station.visualization import add_commanded_pose_sink
-
         add_commanded_pose_sink(builder)
 
     diagram = builder.Build()
@@ -455,9 +362,7 @@ def MakeScanStation(
 
 def station_start_positions(diagram: Diagram) -> np.ndarray:
     """The arm's default (start-pose) joint positions of a built station (rad)."""
-    plant = diagram.GetSubsystemByName("plant")
-    iiwa = plant.GetModelInstanceByName("iiwa14")
-    return plant.GetDefaultPositions(iiwa)
+    return default_arm_positions(diagram.GetSubsystemByName("plant"))
 
 
 def seed_station_context(diagram: Diagram, context, seed: int) -> None:
@@ -465,6 +370,4 @@ def seed_station_context(diagram: Diagram, context, seed: int) -> None:
 
     The random state lives in the context: the same seed reproduces a run exactly.
     """
-    from pydrake.common import RandomGenerator
-
     diagram.SetRandomContext(context, RandomGenerator(int(seed)))

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
     Cylinder,
     Meshcat,
@@ -26,6 +27,7 @@ from pydrake.geometry import (
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import ImageGrey8U
 
 from drake_us.geometry import to_drake_transform
 
@@ -117,8 +119,6 @@ class UltrasoundImageView(LeafSystem):
 
 
 def _image_model():
-    from pydrake.common.value import AbstractValue
-    from pydrake.systems.sensors import ImageGrey8U
 
     return AbstractValue.Make(ImageGrey8U(224, 224))
 

@@ -1,6 +1,6 @@
 """Drake LeafSystems of the scan station and ``AddX(builder, ...)`` helpers.
 
-Station-side systems (issue 7):
+Station-side systems:
 
 * ``FtSensor`` — ATI-Gamma-like F/T sensor on the probe weld (``drake_us.systems.ft_sensor``).
 * ``UltrasoundProbe`` — B-mode images from the plant's probe pose and contact force
@@ -8,7 +8,7 @@ Station-side systems (issue 7):
 * ``RelativeFramePose`` — pose of a frame in another as (w, x, y, z, px, py, pz)
   (``drake_us.systems.frame_pose``).
 
-Skill and control systems (issue 8):
+Skill and control systems:
 
 * ``MaeEncoderSystem``, ``SkillPolicySystem``, ``SkillStateFromSensors`` — image -> 40-D feature
   -> (q_SP*, wrench target, stability, log-likelihood, component) at the image rate
@@ -18,5 +18,29 @@ Skill and control systems (issue 8):
 * ``AddSkillScanController(builder, station, model, ...)`` — wires encoder -> policy ->
   controller onto a station: the composition API (``drake_us.systems.scan``, docs/scan.md).
 
-Import them from their modules (this package imports nothing heavy on its own).
+Settings: ``SkillConfig`` (the scenario's ``skill:`` section, ``drake_us.systems.config``) and
+``ScanControllerConfig`` (``controller:``, ``drake_us.control.config``).
+
+Everything above is importable from here: ``from drake_us.systems import AddSkillScanController``.
 """
+
+from drake_us.control.config import ScanControllerConfig
+from drake_us.systems.config import SkillConfig
+from drake_us.systems.controller import DIAGNOSTICS, ScanController
+from drake_us.systems.frame_pose import RelativeFramePose
+from drake_us.systems.ft_sensor import FtSensor
+from drake_us.systems.scan import (
+    AddSkillScanController,
+    SkillScanSystems,
+    load_skill_model,
+    station_scan_frame,
+)
+from drake_us.systems.skills import MaeEncoderSystem, SkillPolicySystem, SkillStateFromSensors
+from drake_us.systems.ultrasound_probe import UltrasoundProbe
+
+__all__ = [
+    "AddSkillScanController", "DIAGNOSTICS", "FtSensor", "MaeEncoderSystem", "RelativeFramePose",
+    "ScanController", "ScanControllerConfig", "SkillConfig", "SkillPolicySystem",
+    "SkillScanSystems", "SkillStateFromSensors", "UltrasoundProbe", "load_skill_model",
+    "station_scan_frame",
+]

@@ -26,6 +26,10 @@ The station ports used (inputs of the station are connected here, outputs are re
 (The last two are the hardware station's reading ages, ``drake_us.station.hardware``; the
 simulated station has none, and the systems then treat their readings as fresh.)
 
+Settings: the scenario's ``skill:`` and ``controller:`` sections (``scenario=``, the same object
+``MakeScanStation`` was built from), so a composing project behaves as ``sims/run_scan.py`` does;
+or the sections given one by one (``skill=``, ``controller=``); else their defaults.
+
 The controller's ``stop`` input (1; > 0.5 ends the scan: retract) stays free for the caller:
 export it, connect a button or a watchdog, or leave it unconnected.
 
@@ -36,27 +40,20 @@ docs/scan.md.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder, System
 from pydrake.systems.primitives import Demultiplexer
 
-from drake_us.systems.controller import ScanController, ScanControllerConfig
+from drake_us.arm import default_arm_positions, make_arm_plant
+from drake_us.control.config import ScanControllerConfig
+from drake_us.resources import default_model_dir
+from drake_us.skills import SkillModel
+from drake_us.systems.config import SkillConfig
+from drake_us.systems.controller import ScanController
 from drake_us.systems.skills import MaeEncoderSystem, SkillPolicySystem, SkillStateFromSensors
-
-
-@dataclass(frozen=True)
-class SkillScanConfig:
-    """Rates of the skill systems (s) and the controller's configuration."""
-
-    #: Image period (s); None: the station's ``ultrasound_probe`` rate if it has one, else 0.1.
-    image_period_s: float | None = None
-    #: Encoder and policy sample this long after each image (s), in that order.
-    encoder_offset_s: float = 0.002
-    policy_offset_s: float = 0.004
-    controller: ScanControllerConfig = field(default_factory=ScanControllerConfig)
 
 
 @dataclass
@@ -87,27 +84,37 @@ def _port(system: System, name: str, kind: str):
         if has else None
 
 
+def load_skill_model(skill: SkillConfig) -> SkillModel:
+    """The model the ``skill:`` section names (the shipped default when ``model`` is empty)."""
+    return SkillModel.load(skill.model or default_model_dir(), num_threads=skill.torch_threads)
+
+
 def AddSkillScanController(
     builder: DiagramBuilder,
     station: System,
-    model,
+    model: SkillModel | None = None,
     *,
-    config: SkillScanConfig | None = None,
+    scenario=None,
+    skill: SkillConfig | None = None,
+    controller: ScanControllerConfig | None = None,
     arm_plant=None,
     X_WS: RigidTransform | None = None,
     q_initial=None,
     prefix: str = "",
 ) -> SkillScanSystems:
-    """Adds encoder → policy → controller for ``model`` and connects them to ``station``.
+    """Adds encoder → policy → controller and connects them to ``station``.
 
     Args:
       builder: the builder ``station`` was added to.
       station: a system with the scan station's ports (``MakeScanStation`` or a hardware
         station with the same names).
-      model: a ``drake_us.skills.SkillModel`` (``.encoder``, ``.policy``).
-      config: rates and controller settings (``SkillScanConfig``).
+      model: a ``drake_us.skills.SkillModel`` (``.encoder``, ``.policy``); default: the one the
+        ``skill`` section names (``load_skill_model``).
+      scenario: a ``drake_us.station.Scenario`` (anything with ``.skill`` and ``.controller``):
+        its ``skill:`` and ``controller:`` sections are the settings.
+      skill, controller: the sections themselves (override ``scenario``'s); default: defaults.
       arm_plant: the controller's kinematic model (arm + probe holder only); default
-        ``drake_us.station.make_arm_plant()``.
+        ``drake_us.arm.make_arm_plant()``.
       X_WS: the scan frame in the world; default: frame ``S`` of the station's ``plant``.
       q_initial: the command before the first tick (rad); default: the station plant's default
         arm positions (the start pose).
@@ -115,22 +122,23 @@ def AddSkillScanController(
 
     Returns the added systems (``SkillScanSystems``).
     """
-    config = config or SkillScanConfig()
+    skill = skill or (scenario.skill if scenario is not None else SkillConfig())
+    controller = controller or (scenario.controller if scenario is not None
+                                else ScanControllerConfig())
+    skill.validate()
+    if model is None:
+        model = load_skill_model(skill)
     if arm_plant is None:
-        from drake_us.station import make_arm_plant
-
         arm_plant = make_arm_plant()
     if X_WS is None:
         X_WS = station_scan_frame(station)
     if q_initial is None:
-        from drake_us.station import station_start_positions
-
         try:
-            q_initial = station_start_positions(station)
+            q_initial = default_arm_positions(station.GetSubsystemByName("plant"))
         except (RuntimeError, AttributeError) as e:
             raise ValueError(f"AddSkillScanController: the station has no 'plant' with the "
                              f"iiwa14's default positions ({e}); pass q_initial") from None
-    period = config.image_period_s
+    period = skill.image_period_s
     if period is None:
         try:
             period = 1.0 / station.GetSubsystemByName("ultrasound_probe").rate_hz
@@ -139,11 +147,11 @@ def AddSkillScanController(
     if not (np.isfinite(period) and period > 0):
         raise ValueError(f"AddSkillScanController: image period {period} s must be positive")
 
-    enc = builder.AddSystem(MaeEncoderSystem(model.encoder, period, config.encoder_offset_s))
+    enc = builder.AddSystem(MaeEncoderSystem(model.encoder, period, skill.encoder_offset_s))
     enc.set_name(f"{prefix}mae_encoder")
-    pol = builder.AddSystem(SkillPolicySystem(model.policy, period, config.policy_offset_s))
+    pol = builder.AddSystem(SkillPolicySystem(model.policy, period, skill.policy_offset_s))
     pol.set_name(f"{prefix}skill_policy")
-    ctl = builder.AddSystem(ScanController(arm_plant, X_WS, q_initial, config.controller))
+    ctl = builder.AddSystem(ScanController(arm_plant, X_WS, q_initial, controller))
     ctl.set_name(f"{prefix}scan_controller")
     demux = builder.AddSystem(Demultiplexer([2, 1, 3]))  # (fx fy) (fz) (tx ty tz)
     demux.set_name(f"{prefix}fz_target")

@@ -41,6 +41,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 from pydrake.systems.sensors import ImageGrey8U
 
+from drake_us.geometry import quat_canonical
+
 IMAGE_SIZE = 224
 W_DIM = 10
 
@@ -211,7 +213,5 @@ class SkillStateFromSensors(LeafSystem):
     def _calc(self, context, output: BasicVector) -> None:
         q = np.asarray(self._pose.Eval(context)[:4], dtype=np.float64)
         n = np.linalg.norm(q)
-        q = q / n if n > 1e-12 else np.array([1.0, 0, 0, 0])
-        if q[0] < 0:
-            q = -q
+        q = quat_canonical(q / n) if n > 1e-12 else np.array([1.0, 0, 0, 0])
         output.SetFromVector(np.concatenate([q, self._wrench.Eval(context)]))

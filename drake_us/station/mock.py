@@ -28,8 +28,21 @@ import ipaddress
 import urllib.parse
 from dataclasses import dataclass
 
+from drake import lcmt_iiwa_command, lcmt_iiwa_status
+from pydrake.manipulation import IiwaCommandReceiver, IiwaStatusSender, ParseIiwaControlMode
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
+
 from drake_us.hardware.config import HardwareConfigError, make_mounting
 from drake_us.hardware.gravity import FtCalibration
+from drake_us.hardware.lcm_relay import LcmValidatingRelay, check_iiwa_command
+from drake_us.hardware.mock_systems import MjpegMockSystem, NetFtMockSystem
+from drake_us.hardware.netft import CountsScale
+from drake_us.hardware.netft_process import ProcessNetFtServer
+from drake_us.hardware.video import CropRect
+from drake_us.station.hardware import add_lcm_buses
+from drake_us.station.station import MakeScanStation
+from drake_us.systems.frame_pose import RelativeFramePose
 
 
 class MockHardwareError(ValueError):
@@ -87,19 +100,7 @@ def BuildMockHardware(scenario, *, calibration: FtCalibration | None = None, pat
       ft_process: serve the Net F/T from a child process (``ProcessNetFtServer``); False: from a
         thread of this process (``MockNetFtServer``).
     """
-    from drake import lcmt_iiwa_command, lcmt_iiwa_status
-    from pydrake.manipulation import IiwaCommandReceiver, IiwaStatusSender, ParseIiwaControlMode
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.lcm import LcmPublisherSystem, LcmSubscriberSystem
 
-    from drake_us.hardware.lcm_relay import LcmValidatingRelay, check_iiwa_command
-    from drake_us.hardware.mock_systems import MjpegMockSystem, NetFtMockSystem
-    from drake_us.hardware.netft import CountsScale
-    from drake_us.hardware.netft_process import ProcessNetFtServer
-    from drake_us.hardware.video import CropRect
-    from drake_us.station import MakeScanStation
-    from drake_us.station.hardware import add_lcm_buses
-    from drake_us.systems.frame_pose import RelativeFramePose
 
     hw = scenario.hardware
     if hw is None:

@@ -16,35 +16,19 @@ Drake context. Units SI: s, rad/s, N, N/s.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from drake_us.control.config import TargetFilterConfig
+from drake_us.geometry import quat_canonical, quat_normalize
 
 FloatArray = NDArray[np.float64]
 
 STATE_SIZE = 5
 
 
-@dataclass(frozen=True)
-class TargetFilterConfig:
-    """Time constants (s) and rate caps (rad/s, N/s) of the target smoothing."""
-
-    orientation_time_constant: float = 0.3
-    max_orientation_rate: float = 0.25
-    force_time_constant: float = 0.4
-    max_force_rate: float = 2.0
-
-    def __post_init__(self) -> None:
-        bad = [k for k, v in self.__dict__.items() if not (np.isfinite(v) and v > 0)]
-        if bad:
-            raise ValueError(f"TargetFilterConfig: {', '.join(bad)} must be positive and finite")
-
-
 def _canonical(q: FloatArray) -> FloatArray:
-    n = float(np.linalg.norm(q))
-    q = q / n
-    return -q if q[0] < 0 else q
+    return quat_canonical(quat_normalize(q))
 
 
 def filter_state(q_SP: ArrayLike, fz: float) -> FloatArray:

@@ -1,9 +1,11 @@
-"""Test and benchmark fixtures for the controller numerics: a 7-DoF arm and a contact-spring plant.
+"""Test-only fixtures (not part of the package) for the controller numerics: a 7-DoF arm and a
+contact-spring plant.
 
 ``make_test_arm`` builds a kinematic stand-in for the KUKA LBR iiwa 14 (published link offsets,
 joint position and velocity limits; coarse inertias) with a rigid probe holder: frame
 ``probe_face`` (P) sits 0.20 m beyond the flange on the flange axis, ``ft_sensor`` (T) 0.16 m
-behind the face. ``load_iiwa14_probe`` loads the project's real model from ``models/urdf/``.
+behind the face. ``load_iiwa14_probe`` is the project's real arm model
+(``drake_us.arm.make_arm_plant``).
 
 ``KinematicContactSim`` closes the loop without a Drake simulator: the arm tracks the commanded
 joint positions (perfectly or through a first-order lag), the patient is a flat linear
@@ -102,35 +104,14 @@ def make_test_arm(scan_origin_W: tuple[float, float, float] = (0.6, 0.0, 0.25)) 
     return TestArm(plant, plant.CreateDefaultContext(), instance, frame_P, X_WS)
 
 
-def load_iiwa14_probe(
-    models_dir: str, scan_origin_W: tuple[float, float, float] = (0.6, 0.0, 0.25)
-) -> TestArm:
-    """The project's ``models/urdf/iiwa14.urdf`` with ``probe_holder.urdf`` welded to its flange
-    (frame ``probe_face`` = P). Parsed with the station's ``make_parser``, which works with
-    ``DRAKE_ALLOW_NETWORK`` excluding ``package_map`` (Drake 1.51's Parser otherwise refuses)."""
-    import os
+def load_iiwa14_probe(scan_origin_W: tuple[float, float, float] = (0.6, 0.0, 0.25)) -> TestArm:
+    """The project's iiwa 14 with the probe holder on its flange (``drake_us.arm``), frame
+    ``probe_face`` = P, and a scan frame at ``scan_origin_W``."""
+    from drake_us.arm import ARM_INSTANCE, make_arm_plant
 
-    from pydrake.multibody.plant import MultibodyPlant
-
-    from drake_us.station.station import make_parser
-
-    plant = MultibodyPlant(time_step=0.0)
-    parser = make_parser(plant)
-    (arm,) = parser.AddModels(os.path.join(models_dir, "iiwa14.urdf"))
-    (holder,) = parser.AddModels(os.path.join(models_dir, "probe_holder.urdf"))
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0", arm))
-    plant.WeldFrames(
-        plant.GetFrameByName("iiwa_link_ee", arm),
-        plant.GetFrameByName("probe_holder_base", holder),
-    )
-    plant.Finalize()
-    return TestArm(
-        plant,
-        plant.CreateDefaultContext(),
-        arm,
-        plant.GetFrameByName("probe_face", holder),
-        _scan_pose(scan_origin_W),
-    )
+    plant = make_arm_plant()
+    return TestArm(plant, plant.CreateDefaultContext(), plant.GetModelInstanceByName(ARM_INSTANCE),
+                   plant.GetFrameByName("probe_face"), _scan_pose(scan_origin_W))
 
 
 def solve_probe_pose_ik(
@@ -141,28 +122,19 @@ def solve_probe_pose_ik(
 ) -> FloatArray:
     """Joint positions (rad) putting the probe face at ``p_SP`` (m, in S) with orientation
     ``q_SP`` (wxyz; default identity = vertical). RuntimeError if IK fails."""
-    from pydrake.math import RigidTransform, RotationMatrix
-    from pydrake.multibody.inverse_kinematics import InverseKinematics
-    from pydrake.solvers import Solve
+    from pydrake.math import RigidTransform
 
+    from drake_us.arm import solve_pose_ik
     from drake_us.geometry import to_drake_rotation
 
-    plant = arm.plant
     q_SP = np.array([1.0, 0, 0, 0]) if q_SP is None else np.asarray(q_SP, dtype=float)
     X_WP = arm.X_WS @ RigidTransform(to_drake_rotation(q_SP), np.asarray(p_SP, dtype=float))
-    ik = InverseKinematics(plant, with_joint_limits=True)
-    ik.AddPositionConstraint(
-        arm.frame_P, np.zeros(3), plant.world_frame(), X_WP.translation(), X_WP.translation()
-    )
-    ik.AddOrientationConstraint(
-        arm.frame_P, RotationMatrix(), plant.world_frame(), X_WP.rotation(), 1e-4
-    )
     seed = np.array([0.0, 0.7, 0.0, -1.3, 0.0, 1.1, 0.0]) if q_seed is None else q_seed
-    ik.prog().AddQuadraticErrorCost(np.eye(7), seed, ik.q())
-    result = Solve(ik.prog(), seed)
-    if not result.is_success():
+    q, ok = solve_pose_ik(arm.plant, X_WP, seed, position_tol_m=1e-9, angle_tol_rad=1e-4,
+                          frame_name=arm.frame_P.name())
+    if not ok:
         raise RuntimeError(f"solve_probe_pose_ik: no solution for p_SP={p_SP}, q_SP={q_SP}")
-    return result.GetSolution(ik.q())
+    return q
 
 
 class KinematicContactSim:

@@ -16,16 +16,12 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.math import RigidTransform
-from pydrake.multibody.tree import JacobianWrtVariable
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource
 
-
-def pose_error(X_target: RigidTransform, X: RigidTransform) -> np.ndarray:
-    """(6,) [rotation vector, translation] taking X to X_target, both in W (rad, m)."""
-    R_err = X_target.rotation().multiply(X.rotation().inverse())
-    aa = R_err.ToAngleAxis()
-    rot = np.asarray(aa.axis()) * aa.angle()
-    return np.concatenate([rot, X_target.translation() - X.translation()])
+from drake_us.arm import dls_ik, make_arm_plant
+from drake_us.station.patient import default_patient, start_pose_world
+from drake_us.station.station import MakeScanStation, station_start_positions
 
 
 class NormalForceAdmittance(LeafSystem):
@@ -52,7 +48,6 @@ class NormalForceAdmittance(LeafSystem):
             raise ValueError("NormalForceAdmittance: stiffness, time constant, period must be > 0")
         self._plant = arm_plant
         self._ctx = arm_plant.CreateDefaultContext()  # scratch for kinematics only
-        self._P = arm_plant.GetFrameByName("probe_face")
         self._X_WS = X_WS
         self._f = float(force_N)
         self._gain = 1.0 / (time_constant_s * stiffness_estimate_n_per_m)
@@ -72,16 +67,7 @@ class NormalForceAdmittance(LeafSystem):
         fz = float(self._wrench.Eval(context)[2])
         d = float(np.clip(x[0] + self._dt * self._gain * (self._f - fz), 0.0, self._dmax))
         X_target = self._X_WS.multiply(RigidTransform([0.0, 0.0, d]))
-        q = x[1:].copy()
-        W = self._plant.world_frame()
-        for _ in range(self._iterations):
-            self._plant.SetPositions(self._ctx, q)
-            X = self._P.CalcPoseInWorld(self._ctx)
-            J = self._plant.CalcJacobianSpatialVelocity(
-                self._ctx, JacobianWrtVariable.kQDot, self._P, np.zeros(3), W, W
-            )
-            e = pose_error(X_target, X)
-            q = q + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), e)
+        q = dls_ik(self._plant, self._ctx, x[1:], X_target, iterations=self._iterations)
         discrete_state.get_mutable_vector(self._state).SetFromVector(np.concatenate([[d], q]))
 
     def _out(self, context, output: BasicVector) -> None:
@@ -95,19 +81,8 @@ def build_press_diagram(scenario, force_N: float = 10.0, *, patient=None, render
     Returns (diagram, station, controller). The controller's stiffness estimate is the anatomy
     patient's ``contact_stiffness_n_per_m``; the feed-forward torque is fixed to zero.
     """
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource
-
-    from drake_us.station.station import (
-        MakeScanStation,
-        _default_patient,
-        make_arm_plant,
-        start_pose_world,
-        station_start_positions,
-    )
-
     if patient is None:
-        patient = _default_patient(scenario.volunteer)
+        patient = default_patient(scenario.volunteer)
     builder = DiagramBuilder()
     station = builder.AddSystem(
         MakeScanStation(scenario, meshcat, patient=patient, renderer=renderer)
