@@ -266,3 +266,21 @@ def wrench_to_drake(wrench: ArrayLike):
 def wrench_from_drake(F) -> FloatArray:
     """(fx, fy, fz, tx, ty, tz) from a ``SpatialForce`` (whose own order is torque first)."""
     return np.concatenate([np.asarray(F.translational()), np.asarray(F.rotational())])
+
+
+def weight_wrench(g_T: ArrayLike, mass_kg: float, com_T: ArrayLike) -> FloatArray:
+    """The wrench (fx fy fz tx ty tz; N, N·m) of a body's weight, about the origin of T and in T:
+    force ``m g_T``, moment ``c × m g_T`` for gravity ``g_T`` (m/s², ``(..., 3)``, expressed in T)
+    and the centre of mass ``c`` (m, in T). The one implementation behind the simulated F/T
+    sensor's gravity compensation and the hardware calibration's load model."""
+    g = np.asarray(g_T, dtype=np.float64)
+    f = float(mass_kg) * g
+    c = np.asarray(com_T, dtype=np.float64)
+    fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
+    out = np.empty(f.shape[:-1] + (6,))
+    out[..., :3] = f
+    # c × f written out: np.cross costs more than the rest together at these sizes
+    out[..., 3] = c[..., 1] * fz - c[..., 2] * fy
+    out[..., 4] = c[..., 2] * fx - c[..., 0] * fz
+    out[..., 5] = c[..., 0] * fy - c[..., 1] * fx
+    return out

@@ -27,6 +27,7 @@ probe:
   image_rate_hz: 10.0
 ft_sensor:
   rate_hz: 50.0
+  bias_drift_std: [0.002, 0.002, 0.004, 0.0001, 0.0001, 0.0001]
 meshcat:
   enabled: false
 lcm_buses:

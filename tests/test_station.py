@@ -11,6 +11,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_us.anatomy import make_patient
 from drake_us.cohort import NUM_VOLUNTEERS
+from drake_us.demos.sensors import FTSensorModel
 from drake_us.station import (
     MakeScanStation,
     ScenarioError,
@@ -25,7 +26,7 @@ from drake_us.station import (
 from drake_us.station.patient import matched_torso, scan_frame_in_world
 from drake_us.station.press import build_press_diagram
 from drake_us.station.station import FACE_AREA_M2, FACE_SIZE_M
-from drake_us.systems.ft_sensor import gravity_compensated_wrench_T, quantize, sensor_step
+from drake_us.systems.ft_sensor import gravity_compensated_wrench_T
 
 # --------------------------------------------------------------------------- scenario
 
@@ -84,7 +85,8 @@ def test_matched_torso_modulus_gives_the_law_slope():
 
 def test_ft_quantisation_and_gravity_compensation():
     res = [1 / 80, 1 / 80, 1 / 40, 1 / 1333, 1 / 1333, 1 / 1333]
-    q = quantize([0.0126, -0.0061, 0.037, 0.0, 0.0011, -0.0004], res)
+    q = FTSensorModel(resolution=tuple(res)).quantise(
+        [0.0126, -0.0061, 0.037, 0.0, 0.0011, -0.0004])
     np.testing.assert_allclose(q, [0.0125, -0.0, 0.025, 0.0, 1 / 1333, -1 / 1333])
     # A probe hanging still, T tilted 30 deg: the weld carries its weight; compensated reading 0.
     R_WT = RotationMatrix.MakeXRotation(np.pi + 0.5).matrix()
@@ -106,10 +108,10 @@ def test_sensor_step_adds_bias_walk_and_noise():
     rng = np.random.default_rng(0)
     bias = np.zeros(6)
     samples = []
+    model = FTSensorModel(resolution=(0.0,) * 6, noise_std=(0.02,) * 6, bias_drift_std=(0.01,) * 6)
     for _ in range(2000):
         n = rng.standard_normal(12)
-        bias, s = sensor_step(np.ones(6), bias, n[:6], n[6:], 0.01, [0.02] * 6, [0.01] * 6,
-                              [0.0] * 6)
+        bias, s = model.sample(np.ones(6), bias, n[:6], n[6:], 0.01)
         samples.append(s - bias)
     samples = np.array(samples)
     assert np.std(samples[:, 0]) == pytest.approx(0.02, rel=0.1)

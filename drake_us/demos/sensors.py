@@ -37,8 +37,23 @@ class FTSensorModel:
     initial_bias_std: tuple[float, ...] = (0.02, 0.02, 0.04, 0.0005, 0.0005, 0.0005)
 
     def quantise(self, wrench: np.ndarray) -> np.ndarray:
-        res = np.asarray(self.resolution)
-        return np.round(np.asarray(wrench) / res) * res
+        """Rounds each channel to a multiple of its resolution (0: that channel as is)."""
+        res = np.asarray(self.resolution, dtype=np.float64)
+        w = np.asarray(wrench)
+        if np.all(res > 0):
+            return np.round(w / res) * res
+        safe = np.where(res > 0, res, 1.0)
+        return np.where(res > 0, np.round(w / safe) * safe, w)
+
+    def sample(self, true_wrench: np.ndarray, bias: np.ndarray, n_noise: np.ndarray,
+               n_drift: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """One reading with the random numbers given (standard normals, 6 + 6: the caller holds
+        the random state, e.g. a Drake context): returns (new bias, quantised reading)."""
+        new_bias = np.asarray(bias, dtype=np.float64) + np.asarray(self.bias_drift_std) * np.sqrt(
+            dt) * np.asarray(n_drift, dtype=np.float64)
+        noisy = np.asarray(true_wrench, dtype=np.float64) + new_bias + np.asarray(
+            self.noise_std) * np.asarray(n_noise, dtype=np.float64)
+        return new_bias, self.quantise(noisy)
 
     def initial_bias(self, rng: np.random.Generator) -> np.ndarray:
         return rng.normal(size=6) * np.asarray(self.initial_bias_std)

@@ -33,6 +33,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from drake_us.geometry import weight_wrench
+
 FloatArray = NDArray[np.float64]
 
 STANDARD_GRAVITY = 9.80665
@@ -65,13 +67,7 @@ def gravity_wrench(
     q_WT: ArrayLike, mass_kg: float, com_T: ArrayLike, gravity: float = STANDARD_GRAVITY
 ) -> FloatArray:
     """The probe's weight as it appears in the reading, ``(..., 6)`` in N and N·m (see module)."""
-    f = -float(mass_kg) * gravity_in_T(q_WT, gravity)
-    c = np.asarray(com_T, dtype=np.float64)
-    fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
-    torque = np.stack(  # c x f, written out: np.cross costs more than the rest together
-        [c[1] * fz - c[2] * fy, c[2] * fx - c[0] * fz, c[0] * fy - c[1] * fx], axis=-1
-    )
-    return np.concatenate([f, torque], axis=-1)
+    return -weight_wrench(gravity_in_T(q_WT, gravity), mass_kg, com_T)
 
 
 @dataclass(frozen=True)

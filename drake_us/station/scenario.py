@@ -34,6 +34,7 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 
 from drake_us.cohort import CohortError, check_volunteer_id
 from drake_us.control.config import ScanControllerConfig
+from drake_us.demos.sensors import FTSensorModel
 from drake_us.hardware.config import HardwareConfig, HardwareConfigError, validate_hardware_config
 from drake_us.resources import scenario_dir, scenario_names
 from drake_us.systems.config import SkillConfig
@@ -112,17 +113,13 @@ class FtSensorConfig:
 
     rate_hz: float = 100.0
     #: Quantisation step: ATI Gamma SI-130-10 resolution, 1/80 N (x, y), 1/40 N (z), 1/1333 N·m.
-    resolution: list[float] = dc.field(
-        default_factory=lambda: [1 / 80, 1 / 80, 1 / 40, 1 / 1333, 1 / 1333, 1 / 1333]
-    )
+    #: The defaults of all three are the one ATI Gamma model's (``drake_us.demos.sensors``).
+    resolution: list[float] = dc.field(default_factory=lambda: list(FTSensorModel.resolution))
     #: White noise standard deviation per sample (N, N·m).
-    noise_std: list[float] = dc.field(
-        default_factory=lambda: [0.02, 0.02, 0.04, 0.0008, 0.0008, 0.0008]
-    )
+    noise_std: list[float] = dc.field(default_factory=lambda: list(FTSensorModel.noise_std))
     #: Bias random walk, standard deviation per sqrt(second) (N/√s, N·m/√s).
     bias_drift_std: list[float] = dc.field(
-        default_factory=lambda: [0.002, 0.002, 0.004, 0.0001, 0.0001, 0.0001]
-    )
+        default_factory=lambda: list(FTSensorModel.bias_drift_std))
 
 
 @dc.dataclass
@@ -228,6 +225,11 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
             section.validate()
         except ValueError as e:
             raise bad(key, str(e)) from None
+    rate = s.hardware.video.rate_hz if s.hardware is not None else s.probe.image_rate_hz
+    period = s.skill.image_period_s or 1.0 / rate
+    if s.skill.policy_offset_s >= period:
+        raise bad("skill.policy_offset_s", f"{s.skill.policy_offset_s} s must be below the image "
+                  f"period {period} s")
     return s
 
 

@@ -24,6 +24,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from drake_us.demos.sensors import FTSensorModel
+from drake_us.geometry import weight_wrench
+
 FloatArray = NDArray[np.float64]
 
 
@@ -45,48 +48,10 @@ def gravity_compensated_wrench_T(
       gravity_W: (3,) gravity acceleration in W (m/s²).
 
     At rest the probe's balance is ``reaction + weight + contact = 0``; the wrench the probe applies
-    to the patient is ``−contact = reaction + weight`` (weight's moment taken about T).
+    to the patient is ``−contact = reaction + weight`` (``drake_us.geometry.weight_wrench``).
     """
-    r = np.asarray(reaction_T, dtype=np.float64)
-    R = np.asarray(R_WT, dtype=np.float64)
-    w = float(mass_kg) * (R.T @ np.asarray(gravity_W, dtype=np.float64))
-    p = np.asarray(p_TCm_T, dtype=np.float64)
-    # p × w written out: np.cross costs more than the rest of the sample on 3-vectors
-    moment = [p[1] * w[2] - p[2] * w[1], p[2] * w[0] - p[0] * w[2], p[0] * w[1] - p[1] * w[0]]
-    out = np.empty(6)
-    out[:3] = r[:3] + w
-    out[3:] = r[3:] + moment
-    return out
-
-
-def quantize(wrench: ArrayLike, resolution: ArrayLike) -> FloatArray:
-    """Rounds each channel to a multiple of its resolution (a resolution of 0 leaves it as is)."""
-    w = np.asarray(wrench, dtype=np.float64)
-    res = np.asarray(resolution, dtype=np.float64)
-    if np.all(res > 0):
-        return np.round(w / res) * res
-    safe = np.where(res > 0, res, 1.0)
-    return np.where(res > 0, np.round(w / safe) * safe, w)
-
-
-def sensor_step(
-    true_T: ArrayLike,
-    bias: ArrayLike,
-    n_noise: ArrayLike,
-    n_drift: ArrayLike,
-    dt: float,
-    noise_std: ArrayLike,
-    bias_drift_std: ArrayLike,
-    resolution: ArrayLike,
-) -> tuple[FloatArray, FloatArray]:
-    """One sample of the sensor model: returns (new bias, quantised reading), both (6,)."""
-    new_bias = np.asarray(bias, dtype=np.float64) + np.asarray(bias_drift_std) * np.sqrt(dt) * (
-        np.asarray(n_drift, dtype=np.float64)
-    )
-    noisy = np.asarray(true_T, dtype=np.float64) + new_bias + np.asarray(noise_std) * np.asarray(
-        n_noise, dtype=np.float64
-    )
-    return new_bias, quantize(noisy, resolution)
+    g_T = np.asarray(R_WT, dtype=np.float64).T @ np.asarray(gravity_W, dtype=np.float64)
+    return np.asarray(reaction_T, dtype=np.float64) + weight_wrench(g_T, mass_kg, p_TCm_T)
 
 
 class FtSensor(LeafSystem):
@@ -108,7 +73,7 @@ class FtSensor(LeafSystem):
         plant,
         weld_joint,
         rate_hz: float = 100.0,
-        resolution: Sequence[float] = (1 / 80, 1 / 80, 1 / 40, 1 / 1333, 1 / 1333, 1 / 1333),
+        resolution: Sequence[float] = FTSensorModel.resolution,
         noise_std: Sequence[float] = (0.0,) * 6,
         bias_drift_std: Sequence[float] = (0.0,) * 6,
     ) -> None:
@@ -128,9 +93,8 @@ class FtSensor(LeafSystem):
         self._p_TCm = self._X_CJc.inverse().multiply(np.asarray(child.default_com()))
         self._g_W = np.asarray(plant.gravity_field().gravity_vector(), dtype=np.float64)
         self._dt = 1.0 / float(rate_hz)
-        self._res = np.asarray(resolution, dtype=np.float64)
-        self._noise_std = np.asarray(noise_std, dtype=np.float64)
-        self._drift_std = np.asarray(bias_drift_std, dtype=np.float64)
+        self._model = FTSensorModel(resolution=tuple(resolution), noise_std=tuple(noise_std),
+                                    bias_drift_std=tuple(bias_drift_std))
 
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate()
@@ -164,10 +128,8 @@ class FtSensor(LeafSystem):
             n = self._noise.Eval(context)
         else:
             n = np.zeros(12)
-        bias, sample = sensor_step(
-            self.true_wrench(context), x[:6], n[:6], n[6:], self._dt,
-            self._noise_std, self._drift_std, self._res,
-        )
+        bias, sample = self._model.sample(self.true_wrench(context), x[:6], n[:6], n[6:],
+                                          self._dt)
         discrete_state.get_mutable_vector(self._state).SetFromVector(np.concatenate([bias, sample]))
 
     def _out_sample(self, context, output: BasicVector) -> None:
