@@ -396,7 +396,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=60.0,
                         help="scan-phase length in seconds (60)")
     parser.add_argument("--scenario", default="sim",
-                        help="scenario YAML file or name in systems/ (sim)")
+                        help="scenario YAML file, or a shipped one: sim, ci, hardware (sim)")
     parser.add_argument("--scenario_text", default="{}",
                         help="YAML snippet merged over the scenario")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
