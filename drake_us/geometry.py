@@ -13,6 +13,8 @@ leading shape. Angles are radians except where a name ends in ``_deg``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydrake.common.eigen_geometry import Quaternion
@@ -33,7 +35,7 @@ def _as_quat(q: ArrayLike, name: str = "quaternion") -> FloatArray:
     a = np.asarray(q, dtype=np.float64)
     if a.ndim == 0 or a.shape[-1] != 4:
         raise GeometryError(f"{name}: expected shape (..., 4) in (w, x, y, z), got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise GeometryError(f"{name}: contains NaN or inf")
     return a
 
@@ -54,6 +56,11 @@ def _as_wrench(f: ArrayLike, name: str = "wrench") -> FloatArray:
 def quat_normalize(q: ArrayLike) -> FloatArray:
     """q / ‖q‖; GeometryError for a zero-norm quaternion."""
     a = _as_quat(q)
+    if a.ndim == 1:  # one quaternion: the controller's per-tick path
+        n = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3])
+        if n < 1e-12:
+            raise GeometryError("quaternion: zero norm cannot be normalised")
+        return a / n
     n = np.linalg.norm(a, axis=-1, keepdims=True)
     if np.any(n < 1e-12):
         raise GeometryError("quaternion: zero norm cannot be normalised")
@@ -66,6 +73,13 @@ def quat_canonical(q: ArrayLike) -> FloatArray:
     The input is not renormalised; combine with ``quat_normalize`` where needed.
     """
     a = _as_quat(q)
+    if a.ndim == 1:  # one quaternion: the same rule without the array machinery
+        for v in a:
+            if abs(v) > 1e-15:
+                out = -a if v < 0 else a.copy()
+                out[0] = abs(out[0])
+                return out
+        return a.copy()
     # First non-zero component decides the sign: w normally, x/y/z only when w == 0.
     nz = np.abs(a) > 1e-15
     first = np.argmax(nz, axis=-1)

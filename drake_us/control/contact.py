@@ -129,7 +129,7 @@ class ContactStiffnessEstimator:
     def set_from_vector(self, x: FloatArray) -> None:
         """Inverse of ``to_vector``."""
         a = np.asarray(x, dtype=np.float64)
-        if a.shape != (20,) or not np.all(np.isfinite(a)):
+        if a.shape != (20,) or not np.isfinite(a).all():
             raise ValueError(f"ContactStiffnessEstimator state: expected 20 finite values, got {a}")
         self._info = a[:9].reshape(3, 3).copy()
         self._eta = a[9:12].copy()

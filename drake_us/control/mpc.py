@@ -298,7 +298,7 @@ class HybridForceOrientationMpc:
     def set_state(self, x: FloatArray) -> None:
         """Inverse of ``get_state``; ValueError on a wrong size or non-finite values."""
         a = np.asarray(x, dtype=float).reshape(-1)
-        if a.shape != (self.state_size,) or not np.all(np.isfinite(a)):
+        if a.shape != (self.state_size,) or not np.isfinite(a).all():
             raise ValueError(
                 f"HybridForceOrientationMpc.set_state: expected {self.state_size} finite values, "
                 f"got shape {a.shape}"
@@ -379,7 +379,7 @@ class HybridForceOrientationMpc:
         mode = "force" if normal_velocity is None else "velocity"
         scalars = [fz_target] + ([] if normal_velocity is None else [normal_velocity])
         scalars += [] if max_normal_speed is None else [max_normal_speed]
-        finite = all(np.all(np.isfinite(a)) for a in (q, v, w, qt, np.asarray(scalars, float)))
+        finite = all(np.isfinite(a).all() for a in (q, v, w, qt, np.asarray(scalars, float)))
         if not finite or np.linalg.norm(qt) < 1e-9:
             return self._hold(q, w, mode, _STATUS_INVALID, t_start)
 
@@ -511,7 +511,7 @@ class HybridForceOrientationMpc:
         solve_cpu = time.thread_time() - t_cpu
         details = result.get_solver_details()
         x = result.get_x_val()
-        if not result.is_success() or not np.all(np.isfinite(x)):
+        if not result.is_success() or not np.isfinite(x).all():
             self._warm = None
             if fz > cap:
                 # Over the cap with no plan: back straight out along the probe axis without
@@ -578,7 +578,7 @@ class HybridForceOrientationMpc:
         dq: FloatArray | None = None,
         normal_velocity: float = 0.0,
     ) -> tuple[FloatArray, FloatArray, MpcDiagnostics]:
-        if np.all(np.isfinite(q)):
+        if np.isfinite(q).all():
             q_cmd = q.copy() if dq is None else q + dq
         elif self._last_q_cmd is not None:
             q_cmd = self._last_q_cmd.copy()

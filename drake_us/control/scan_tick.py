@@ -107,7 +107,7 @@ class ScanControllerCore:
         )
         self.n = n = self.mpc.n
         q0 = np.asarray(q_initial, dtype=np.float64).reshape(-1)
-        if q0.shape != (n,) or not np.all(np.isfinite(q0)):
+        if q0.shape != (n,) or not np.isfinite(q0).all():
             raise ValueError(f"ScanController: q_initial must be {n} finite values, got {q0}")
         sizes = [("sup", SupervisorState.SIZE), ("filter", FILTER_SIZE),
                  ("mpc", self.mpc.state_size), ("q_cmd", n), ("tau", n), ("tq", 4), ("tfz", 1),
@@ -147,7 +147,7 @@ class ScanControllerCore:
         tfz = float(inp.fz_target)
         if inp.q_SP_measured is not None:
             q_SP = np.asarray(inp.q_SP_measured, dtype=np.float64)
-        elif np.all(np.isfinite(q)):
+        elif np.isfinite(q).all():
             q_SP = matrix_to_quat(self.mpc.probe_pose_S(q).rotation().matrix())
         else:
             q_SP = np.full(4, np.nan)
@@ -157,7 +157,7 @@ class ScanControllerCore:
             state = replace(state, stop_requested=True)
         filt = x[sl["filter"]]
         filt_next = target_filter_step(filt, tq, tfz, c.period_s, c.target_filter)
-        policy_ok = bool(np.all(np.isfinite(tq)) and np.isfinite(tfz) and np.linalg.norm(tq) > 1e-9)
+        policy_ok = bool(np.isfinite(tq).all() and np.isfinite(tfz) and np.linalg.norm(tq) > 1e-9)
         lead = c.force_lead_s * (filt_next[4] - filt[4]) / c.period_s
         sup_in = SupervisorInputs(
             t=inp.t, wrench_T=np.asarray(inp.wrench_T, dtype=np.float64),

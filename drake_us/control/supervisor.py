@@ -165,7 +165,7 @@ class SupervisorEvent:
 
 
 def _finite(x) -> bool:
-    return x is not None and bool(np.all(np.isfinite(np.asarray(x, dtype=float))))
+    return x is not None and bool(np.isfinite(np.asarray(x, dtype=float)).all())
 
 
 def _unit_canonical(q: FloatArray) -> tuple[float, float, float, float]:

@@ -64,7 +64,7 @@ def target_filter_step(
     """
     x = np.asarray(state, dtype=np.float64).reshape(STATE_SIZE)
     qt = np.asarray(q_target, dtype=np.float64).reshape(4)
-    if not (np.all(np.isfinite(qt)) and np.isfinite(fz_target) and np.linalg.norm(qt) > 1e-9):
+    if not (np.isfinite(qt).all() and np.isfinite(fz_target) and np.linalg.norm(qt) > 1e-9):
         return x.copy()
     c = config
     q = slerp_toward(_canonical(x[:4]), _canonical(qt),
