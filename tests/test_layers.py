@@ -18,14 +18,14 @@ PACKAGE = Path(__file__).resolve().parents[1] / "drake_us"
 #: Layer of each top-level module or subpackage of drake_us (0 is the bottom); the same order as
 #: docs/architecture.md. A module may import its own layer and the layers below.
 LAYERS = {
-    "geometry": 0, "cohort": 0, "resources": 0, "checks": 0,
+    "geometry": 0, "cohort": 0, "resources": 0, "checks": 0, "engine": 0,
     "anatomy": 1,
     "ultrasound": 2,
     "demos": 3, "control": 3, "arm": 3,
     "skills": 4, "hardware": 4,
     "systems": 5,
     "station": 6,
-    "scan": 7, "evaluation": 7, "examination": 7, "faults": 7, "engine": 7,
+    "scan": 7, "evaluation": 7, "examination": 7, "faults": 7,
     "cli": 8,
 }
 #: Libraries that may be imported lazily (start-up time, optional extras).
