@@ -235,3 +235,25 @@ def test_force_limit_and_period_have_one_home(arm, q_start):
     ctl = ScanController(arm.plant, X_WS, q_start, cfg)
     assert ctl.mpc.force_limit == 20.0 and ctl.mpc.force_cap == 20.0 - cfg.supervisor.force_margin
     assert ctl.mpc.period == 0.02 and ctl.mpc.h[0] == 0.02
+
+
+def test_start_orientation_is_held_while_approaching_and_aligning(arm, q_start):
+    """An episode from another placement: APPROACH and ALIGN hold that orientation, not vertical."""
+    from drake_us.control.scan_tick import ScanControllerCore, TickInputs
+
+    q_tilt = quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), np.radians(10.0))
+    core = ScanControllerCore(arm.plant, X_WS, q_start, ScanControllerConfig(), q_SP_start=q_tilt)
+    x = core.initial_state()
+    inp = TickInputs(t=0.01, q=q_start, v=np.zeros(7), wrench_T=np.zeros(6),
+                     q_SP_target=[1.0, 0, 0, 0], fz_target=5.0, target_stamp_s=0.0)
+    x, _ = core.tick(x, inp)
+    assert core.phase(x) == Phase.APPROACH
+    np.testing.assert_allclose(x[core.layout["tq"]], q_tilt, atol=1e-12)
+    pressed = TickInputs(t=0.02, q=q_start, v=np.zeros(7), wrench_T=[0, 0, 4.0, 0, 0, 0],
+                         q_SP_target=[1.0, 0, 0, 0], fz_target=5.0, target_stamp_s=0.0)
+    x, event = core.tick(x, pressed)
+    assert core.phase(x) == Phase.ALIGN and event is not None
+    np.testing.assert_allclose(x[core.layout["tq"]], q_tilt, atol=1e-12)
+    # the vertical default is unchanged
+    plain = ScanControllerCore(arm.plant, X_WS, q_start, ScanControllerConfig())
+    np.testing.assert_array_equal(plain.initial_state()[plain.layout["tq"]], [1.0, 0, 0, 0])

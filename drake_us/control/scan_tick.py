@@ -36,7 +36,7 @@ from drake_us.control.supervisor import (
 )
 from drake_us.control.targets import STATE_SIZE as FILTER_SIZE
 from drake_us.control.targets import filter_state, target_filter_step
-from drake_us.geometry import matrix_to_quat
+from drake_us.geometry import matrix_to_quat, quat_canonical, quat_normalize
 
 #: Entries of the ``diagnostics`` output.
 DIAGNOSTICS = (
@@ -90,12 +90,14 @@ class ScanControllerCore:
       q_initial: the arm's start positions (rad): the command before the first tick.
       config: ``ScanControllerConfig`` (validated here).
       probe_frame_name, model_instance_name: P and the arm in ``arm_plant``.
+      q_SP_start: the orientation held while approaching and aligning, (w, x, y, z) in S:
+        the placement the episode starts from (default identity: the vertical start pose).
     """
 
     def __init__(self, arm_plant, X_WS: RigidTransform, q_initial,
                  config: ScanControllerConfig | None = None,
                  probe_frame_name: str = "probe_face",
-                 model_instance_name: str = "iiwa14") -> None:
+                 model_instance_name: str = "iiwa14", q_SP_start=None) -> None:
         self.config = c = config or ScanControllerConfig()
         c.validate()
         sup = c.supervisor
@@ -119,18 +121,21 @@ class ScanControllerCore:
             i += size
         self.size = i
         self._q0 = q0
+        self.q_SP_start = _IDENTITY.copy() if q_SP_start is None else quat_canonical(
+            quat_normalize(np.asarray(q_SP_start, dtype=np.float64).reshape(4)))
 
     def initial_state(self) -> np.ndarray:
         """The state vector before the first tick (command = ``q_initial``)."""
         sl = self.layout
         x0 = np.zeros(self.size)
-        x0[sl["sup"]] = SupervisorState().to_vector()
-        x0[sl["filter"]] = filter_state(_IDENTITY, self.config.supervisor.align_force)
+        x0[sl["sup"]] = SupervisorState(hold_quat=tuple(self.q_SP_start)).to_vector()
+        x0[sl["filter"]] = filter_state(self.q_SP_start, self.config.supervisor.align_force)
         self.mpc.reset()
         x0[sl["mpc"]] = self.mpc.get_state()
         x0[sl["q_cmd"]] = self._q0
-        x0[sl["tq"]] = _IDENTITY
-        x0[sl["pose"]] = np.concatenate([_IDENTITY, self.mpc.probe_pose_S(self._q0).translation()])
+        x0[sl["tq"]] = self.q_SP_start
+        x0[sl["pose"]] = np.concatenate([self.q_SP_start,
+                                         self.mpc.probe_pose_S(self._q0).translation()])
         return x0
 
     def phase(self, x: np.ndarray) -> Phase:
@@ -172,7 +177,7 @@ class ScanControllerCore:
             x[sl["filter"]] = filt_next
         elif state.phase != Phase.SCAN:
             # Outside SCAN the filter waits at the ALIGN target, where SCAN starts from.
-            x[sl["filter"]] = filter_state(_IDENTITY, sup.align_force)
+            x[sl["filter"]] = filter_state(self.q_SP_start, sup.align_force)
 
         self.mpc.set_state(x[sl["mpc"]])
         q_cmd, tau, diag = self.mpc.step(

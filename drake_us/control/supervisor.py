@@ -9,9 +9,11 @@ Phases (``Phase``)::
 
 * APPROACH: force-controlled descent along the probe axis: speed ``approach_speed`` scaled down
   linearly as the measured force rises toward ``approach_force``, until the force reaches
-  ``contact_force`` (< ``approach_force``, so the switch happens while still moving).
-* ALIGN: hold the vertical start pose (``q_SP = identity``) at ``align_force`` for
-  ``align_duration`` (3–5 s in the demonstrations).
+  ``contact_force`` (< ``approach_force``, so the switch happens while still moving), holding
+  the start orientation (``hold_quat`` of the initial state: identity, the vertical start pose
+  of the demonstrations, unless the episode starts from another placement).
+* ALIGN: hold the start orientation at ``align_force`` for ``align_duration`` (3–5 s in the
+  demonstrations).
 * SCAN: the skill policy's orientation and normal force are the targets (normalised, canonical,
   force clipped to ``[contact_force, force_limit − force_margin]``).
 * RETRACT: velocity mode, ``−retract_speed`` along the probe axis, orientation frozen; DONE once
@@ -79,7 +81,8 @@ class SupervisorState:
     phase_start_s: float = 0.0
     #: Since when the force has been below contact_lost_force (NaN: it is not).
     low_force_since_s: float = float("nan")
-    #: Orientation frozen for HOLD/RETRACT/DONE, (w, x, y, z).
+    #: Orientation held in APPROACH/ALIGN (the start orientation) and frozen for HOLD/RETRACT/DONE,
+    #: (w, x, y, z).
     hold_quat: tuple[float, float, float, float] = _IDENTITY
     stop_requested: bool = False
 
@@ -279,17 +282,17 @@ def _command(
         fz = float(np.asarray(inp.wrench_T, dtype=float).reshape(-1)[2])
         slow = float(np.clip(1.0 - fz / cfg.approach_force, 0.0, 1.0)) if np.isfinite(fz) else 0.0
         return ControlCommand(
-            ph, state.fault, np.array(_IDENTITY), cfg.approach_force,
+            ph, state.fault, hold_q, cfg.approach_force,
             cfg.approach_speed * slow, cfg.approach_speed,
         )  # fmt: skip
     if ph == Phase.ALIGN:
-        return ControlCommand(ph, state.fault, np.array(_IDENTITY), cfg.align_force, None)
+        return ControlCommand(ph, state.fault, hold_q, cfg.align_force, None)
     if ph == Phase.SCAN:
         if not (_finite(inp.policy_quat) and _finite(inp.policy_fz)) or not (
             np.linalg.norm(np.asarray(inp.policy_quat, float)) > 1e-9
         ):
             # Only on the ALIGN -> SCAN tick (later ticks fault first): keep aligning.
-            return ControlCommand(ph, state.fault, np.array(_IDENTITY), cfg.align_force, None)
+            return ControlCommand(ph, state.fault, hold_q, cfg.align_force, None)
         q = np.array(_unit_canonical(inp.policy_quat))
         fz = float(np.clip(inp.policy_fz, cfg.contact_force, cfg.force_limit - cfg.force_margin))
         return ControlCommand(ph, state.fault, q, fz, None)

@@ -62,14 +62,16 @@ class ScanController(LeafSystem):
       q_initial: the arm's start positions (rad): the command before the first tick.
       config: ``ScanControllerConfig`` (the scenario's ``controller:`` section).
       probe_frame_name, model_instance_name: P and the arm in ``arm_plant``.
+      q_SP_start: orientation held while approaching and aligning (w, x, y, z; default identity,
+        the vertical start pose): the placement an episode starts from.
     """
 
     def __init__(self, arm_plant, X_WS: RigidTransform, q_initial, config=None,
                  probe_frame_name: str = "probe_face",
-                 model_instance_name: str = "iiwa14") -> None:
+                 model_instance_name: str = "iiwa14", q_SP_start=None) -> None:
         super().__init__()
         self.core = core = ScanControllerCore(arm_plant, X_WS, q_initial, config,
-                                              probe_frame_name, model_instance_name)
+                                              probe_frame_name, model_instance_name, q_SP_start)
         self.config = c = core.config
         self.events: list[SupervisorEvent] = []
         self.n = n = core.n
