@@ -58,15 +58,16 @@ class GenerationConfig:
 
 
 def code_fingerprint() -> str:
-    """SHA-256 of the source that decides the generated data (anatomy, ultrasound, sonographer,
-    sensors, this module): a changed simulator invalidates a cached data set."""
+    """SHA-256 of the source that decides the generated data (anatomy, ultrasound, sonographer and
+    its strategy, sensors, this module): a changed simulator invalidates a cached data set."""
     import hashlib
 
     import drake_us
 
     root = Path(drake_us.__file__).parent
     files = sorted([*root.glob("anatomy/*.py"), *root.glob("ultrasound/*.py"),
-                    root / "demos/sonographer.py", root / "demos/sensors.py",
+                    root / "demos/sonographer.py", root / "demos/strategy.py",
+                    root / "demos/sensors.py",
                     root / "demos/generate.py", root / "data/cohort.csv"])
     h = hashlib.sha256()
     for f in files:

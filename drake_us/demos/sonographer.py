@@ -3,7 +3,9 @@
 Each demonstration follows the paper's protocol: the probe starts held vertically on the scan site
 (q_SP = identity), 3-5 s of alignment with light contact, then a freehand examination, 40-80 s in
 total, recorded at 10 Hz. The examination is a feedback strategy on the current view (the
-simulator's label map, as a sonographer reads the screen):
+simulator's label map, as a sonographer reads the screen). Its decision logic,
+``drake_us.demos.strategy.strategy_step``, is shared with the closed-loop expert
+(``drake_us.systems.expert``); this module adds the hand (below) and the recording:
 
 - SEARCH: fan (tilt about the array axis x_P) with a growing amplitude until the kidney shows;
 - LONG_AXIS: rotate about the beam axis z_P, hill-climbing on the kidney's area in the image (the
@@ -26,26 +28,24 @@ start pose. The ground truth (pose in S, true wrench, view statistics, phase) go
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import IntEnum
 
 import numpy as np
 
 from drake_us.demos.dataset import Demo
 from drake_us.demos.sensors import FTSensorModel, ImuModel
-from drake_us.geometry import quat_from_axis_angle, quat_multiply, quat_to_matrix
+from drake_us.demos.strategy import (
+    Phase,
+    initial_state,
+    orientation,
+    sample_habits,
+    strategy_step,
+    view_stats,
+)
+from drake_us.geometry import quat_to_matrix
 
 #: Distance from the F/T sensor frame T to the probe-face frame P along +z_P (m); the value of the
 #: ``probe_face`` frame in ``models/urdf/probe_holder.urdf`` (a test keeps the two equal).
 SENSOR_TO_FACE_M = 0.135
-
-
-class Phase(IntEnum):
-    ALIGN = 0
-    SEARCH = 1
-    LONG_AXIS = 2
-    CENTRE = 3
-    SWEEP = 4
-    SHORT_AXIS = 5
 
 
 @dataclass(frozen=True)
@@ -83,25 +83,6 @@ def sample_duration_s(cfg: SonographerConfig, rng: np.random.Generator) -> float
     """Length of one demonstration (s): the protocol's 40-80 s, skewed short like the paper's
     data set (53,571 frames over 120 demonstrations at 10 Hz is a mean of 44.6 s)."""
     return float(cfg.duration_min_s + cfg.duration_span_s * rng.beta(*cfg.duration_beta))
-
-
-def view_stats(labels: np.ndarray, kidney_labels: np.ndarray) -> tuple[float, float, float]:
-    """(kidney fraction of the image, kidney centroid column in [0, 1], centroid row in [0, 1])."""
-    mask = np.isin(labels, kidney_labels)
-    n = int(mask.sum())
-    if n == 0:
-        return 0.0, 0.5, 0.5
-    rows, cols = np.nonzero(mask)
-    h, w = labels.shape
-    return n / labels.size, float(cols.mean()) / (w - 1), float(rows.mean()) / (h - 1)
-
-
-def orientation(yaw: float, fan: float, rock: float) -> np.ndarray:
-    """q_SP: rotate about z_S (yaw), then about the new x (fan), then the new y (rock); rad."""
-    qz = quat_from_axis_angle([0.0, 0.0, 1.0], yaw)
-    qx = quat_from_axis_angle([1.0, 0.0, 0.0], fan)
-    qy = quat_from_axis_angle([0.0, 1.0, 0.0], rock)
-    return quat_multiply(quat_multiply(qz, qx), qy)
 
 
 def contact_wrench_T(q_SP: np.ndarray, normal_force_n: np.ndarray, tangential_S: np.ndarray,
@@ -144,45 +125,16 @@ class SyntheticSonographer:
                     duration_s: float | None = None) -> Demo:
         cfg = self.cfg
         rng = np.random.default_rng(seed)
-        u = lambda r: rng.uniform(*r)  # noqa: E731
         dt = 1.0 / cfg.rate_hz
         if duration_s is None:
             duration_s = sample_duration_s(cfg, rng)
-        T = int(round(duration_s * cfg.rate_hz))
-        align_T = int(round(min(u(cfg.align_s), 0.5 * duration_s) * cfg.rate_hz))
-
-        # Habits of this demonstration.
-        f_align = u(cfg.align_force_n)
-        f_max = min(u(cfg.max_force_n), cfg.force_limit_n)
-        f_base = float(np.clip(3.0 + 0.8 * (self.bmi - 16.0) + rng.normal(0, 1.0), 2.5, f_max))
-        depth_goal = rng.uniform(0.42, 0.58)          # where the kidney should sit (row fraction)
-        tremor = np.radians(u(cfg.tremor_deg))
-        f_tremor = u(cfg.force_tremor_n)
-        sweep_amp = np.radians(u(cfg.sweep_amplitude_deg))
-        sweep_period = u(cfg.sweep_period_s)
-        yaw_span = np.radians(rng.uniform(25.0, 40.0))
-        yaw_rate = np.radians(rng.uniform(25.0, 40.0))  # rad/s: how fast the hand turns
-        yaw_dir = 1.0 if rng.random() < 0.5 else -1.0
-        rock_gain = rng.uniform(0.15, 0.35)
-        search_rate = np.radians(rng.uniform(2.0, 4.0))  # growth of the fan amplitude per s
-        long_axis_T = int(rng.uniform(6, 9) * cfg.rate_hz)
-        centre_T = int(rng.uniform(3, 5) * cfg.rate_hz)
-        short_axis = rng.random() < cfg.short_axis_probability
-        short_T = int(rng.uniform(8, 14) * cfg.rate_hz)
-
-        yaw = rng.normal(0, np.radians(2.0))
-        fan = rock = 0.0
-        f_cmd = f_align
+        h = sample_habits(cfg, rng, self.bmi, duration_s)
+        T = h.total_T
+        yaw0 = rng.normal(0, np.radians(2.0))
         force = 0.5
         xy = np.zeros(2)
         trem = np.zeros(3)
-        phase, t_phase = Phase.ALIGN, 0
-        search_t, search_dir = 0.0, 1.0 if rng.random() < 0.5 else -1.0
-        yaw_start = best_yaw = 0.0
-        best_area = 0.0
-        fan_centre, sweep_t, lost = 0.0, 0.0, 0
-        yaw_base = 0.0
-        short_done = False
+        state = initial_state(h, yaw=yaw0, search_dir=1.0 if rng.random() < 0.5 else -1.0)
 
         images = np.empty((T, 224, 224), np.uint8)
         q_true = np.empty((T, 4))
@@ -191,75 +143,20 @@ class SyntheticSonographer:
         stats = np.empty((T, 3))
         phases = np.empty(T, np.int8)
         label_hist = None
-        area = cx = 0.0
-        cy = 0.5
+        view = (0.0, 0.0, 0.5)
 
         for t in range(T):
             # ---- act on what the previous frame showed
-            if t >= align_T and phase == Phase.ALIGN:
-                phase, t_phase = Phase.SEARCH, 0
-            visible = area >= cfg.kidney_visible_fraction
-            if phase == Phase.SEARCH:
-                f_cmd = f_base
-                search_t += dt
-                amp = min(np.radians(25.0), np.radians(3.0) + search_rate * search_t)
-                fan = fan_centre + search_dir * amp * np.sin(2 * np.pi * search_t / 5.0)
-                yaw += rng.normal(0, np.radians(0.3))
-                if (visible and t_phase >= 3) or search_t > 15.0:  # found, or examine what is there
-                    phase, t_phase = Phase.LONG_AXIS, 0
-            elif phase == Phase.LONG_AXIS:
-                # Turn one way, then the other, remembering where the kidney looked longest;
-                # then settle there. The long axis is anatomy, so demos agree on it.
-                if t_phase == 0:
-                    yaw_start, best_yaw, best_area = yaw, yaw, area
-                elif area > best_area:
-                    best_area, best_yaw = area, yaw  # the yaw that rendered `area`
-                k = t_phase / max(long_axis_T, 1)
-                if k < 0.35:
-                    target = yaw_start + yaw_dir * yaw_span * (k / 0.35)
-                elif k < 0.8:
-                    target = yaw_start + yaw_dir * yaw_span * (1 - 2 * (k - 0.35) / 0.45)
-                else:
-                    target = best_yaw
-                yaw += float(np.clip(target - yaw, -yaw_rate * dt, yaw_rate * dt))
-                if t_phase >= long_axis_T:
-                    phase, t_phase, yaw_base = Phase.CENTRE, 0, yaw
-            elif phase in (Phase.CENTRE, Phase.SWEEP, Phase.SHORT_AXIS):
-                if visible:
-                    lost = 0
-                    rock = float(np.clip(rock - rock_gain * (cx - 0.5) * np.radians(20.0),
-                                         -np.radians(20), np.radians(20)))
-                    f_cmd = float(np.clip(f_cmd + 2.5 * (cy - depth_goal), 0.7 * f_base, f_max))
-                else:
-                    lost += 1
-                if phase == Phase.CENTRE and t_phase >= centre_T:
-                    phase, t_phase, fan_centre, sweep_t = Phase.SWEEP, 0, fan, 0.0
-                elif phase == Phase.SWEEP:
-                    sweep_t += dt
-                    # back from a short-axis excursion: turn back at the hand's pace
-                    yaw += float(np.clip(yaw_base - yaw, -yaw_rate * dt, yaw_rate * dt))
-                    fan = fan_centre + sweep_amp * np.sin(2 * np.pi * sweep_t / sweep_period)
-                    if short_axis and not short_done and t_phase > 0.4 * (T - t + t_phase):
-                        phase, t_phase = Phase.SHORT_AXIS, 0
-                elif phase == Phase.SHORT_AXIS:
-                    yaw += float(np.clip(yaw_base + np.pi / 2 - yaw, -yaw_rate * dt,
-                                         yaw_rate * dt))
-                    sweep_t += dt  # the fan keeps its rhythm through the turn
-                    fan = fan_centre + sweep_amp * np.sin(2 * np.pi * sweep_t / sweep_period)
-                    if t_phase >= short_T:
-                        short_done = True
-                        phase, t_phase = Phase.SWEEP, 0
-                if lost > 15:  # kidney lost for 1.5 s: search again from here
-                    phase, t_phase, search_t, fan_centre, lost = Phase.SEARCH, 0, 0.0, fan, 0
-            else:  # ALIGN: vertical, light contact
-                f_cmd = f_align
+            state = strategy_step(state, view, t, t >= h.align_T, h, dt, rng)
+            phase, yaw, fan, rock, f_cmd = state.phase, state.yaw, state.fan, state.rock, \
+                state.f_cmd
 
             # ---- the hand: first-order force response, tremor, slow slide on the skin
             force += (f_cmd - force) * (1 - np.exp(-dt / 0.4))
-            trem = 0.6 * trem + rng.normal(0, tremor * 0.8, 3)
+            trem = 0.6 * trem + rng.normal(0, h.tremor * 0.8, 3)
             xy = np.clip(xy + rng.normal(0, cfg.slide_std_m_per_sqrt_s * np.sqrt(dt), 2),
                          -cfg.slide_limit_m, cfg.slide_limit_m)
-            f_now = float(np.clip(force + rng.normal(0, f_tremor), 0.0, cfg.force_limit_n))
+            f_now = float(np.clip(force + rng.normal(0, h.f_tremor), 0.0, cfg.force_limit_n))
             if phase == Phase.ALIGN:
                 q = orientation(yaw + trem[0], trem[1], trem[2])
             else:
@@ -268,13 +165,12 @@ class SyntheticSonographer:
 
             img, labels = self.sim.render(q, p, f_now)
             images[t] = img
-            area, cx, cy = view_stats(labels, self.kidney_labels)
+            view = view_stats(labels, self.kidney_labels)
             counts = np.bincount(labels.ravel(), minlength=16) / labels.size
             if label_hist is None:
                 label_hist = np.empty((T, counts.size), np.float32)
             label_hist[t] = counts[: label_hist.shape[1]]
-            q_true[t], p_true[t], f_n[t], stats[t], phases[t] = q, p, f_now, (area, cx, cy), phase
-            t_phase += 1
+            q_true[t], p_true[t], f_n[t], stats[t], phases[t] = q, p, f_now, view, phase
 
         # ---- the recorded signals
         vel = np.gradient(p_true[:, :2], dt, axis=0)
