@@ -46,6 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import stdtrit
 
 from drake_us.anatomy import Patient, Tissue
 from drake_us.geometry import quat_to_matrix
@@ -302,30 +303,40 @@ def plane_coverage(voxels_S, pose_S, probe: ProbeSpec | None = None,
     (apex at ``(0, 0, -radius)`` in P, between the face arc and the imaging depth, within half the
     opening angle) and the displayed width. Returns a boolean [V]."""
     probe = probe or ProbeSpec()
-    V = np.asarray(voxels_S, dtype=np.float64)
+    V64 = np.asarray(voxels_S, dtype=np.float64).reshape(-1, 3)
     poses = np.asarray(pose_S, dtype=np.float64).reshape(-1, 7)
-    covered = np.zeros(V.shape[0], dtype=bool)
-    if poses.shape[0] == 0 or V.shape[0] == 0:
+    covered = np.zeros(V64.shape[0], dtype=bool)
+    if poses.shape[0] == 0 or V64.shape[0] == 0:
         return covered
+    # Work relative to the voxels' centroid in float32 (sub-micrometre rounding at these sizes).
+    centre = V64.mean(axis=0)
+    V = np.ascontiguousarray(V64 - centre, dtype=np.float32)
+    reach = float(np.sqrt(np.max(np.sum((V64 - centre) ** 2, axis=1))))
     r = probe.radius_m
     half_angle = 0.5 * probe.sector_angle_rad
     half_width = 0.5 * probe.image_size * probe.pixel_size_m
     R_all = quat_to_matrix(poses[:, :4])                       # [N, 3, 3] R_SP
-    for a in range(0, poses.shape[0], chunk):
+    off_all = np.einsum("nj,nji->ni", poses[:, 4:] - centre, R_all)  # face centre in P axes
+    # Planes farther than the voxels' extent from their centroid cannot touch any voxel.
+    keep = np.abs(off_all[:, 1]) <= reach + half_thickness_m
+    R_all, off_all = R_all[keep].astype(np.float32), off_all[keep].astype(np.float32)
+    for a in range(0, R_all.shape[0], chunk):
         R = R_all[a:a + chunk]
-        p = poses[a:a + chunk, 4:]
-        # Coordinates in P of every voxel for every pose: (v - p) R_SP, per axis [V, n].
-        off = np.einsum("nj,nji->ni", p, R)                    # p_SP expressed in P axes
-        y = V @ R[:, :, 1].T - off[:, 1]
+        off = off_all[a:a + chunk]
+        # y_P of every voxel for every pose, [V, n]: (v − p) · y_P.
+        y = V @ np.ascontiguousarray(R[:, :, 1].T)
+        y -= off[:, 1]
         near = np.abs(y) <= half_thickness_m
-        vi, ni = np.nonzero(near & ~covered[:, None])
+        near &= ~covered[:, None]
+        vi, ni = np.nonzero(near)
         if vi.size == 0:
             continue
-        x = np.einsum("kj,kj->k", V[vi], R[ni, :, 0]) - off[ni, 0]
-        z = np.einsum("kj,kj->k", V[vi], R[ni, :, 2]) - off[ni, 2]
-        rho = np.hypot(x, z + r)
+        Vi = V[vi]
+        x = np.einsum("kj,kj->k", Vi, R[ni, :, 0]) - off[ni, 0]
+        z = np.einsum("kj,kj->k", Vi, R[ni, :, 2]) - off[ni, 2] + np.float32(r)
+        rho = np.hypot(x, z)
         inside = ((rho >= r) & (rho <= r + probe.depth_m)
-                  & (np.abs(np.arctan2(x, z + r)) <= half_angle) & (np.abs(x) <= half_width))
+                  & (np.abs(np.arctan2(x, z)) <= half_angle) & (np.abs(x) <= half_width))
         covered[vi[inside]] = True
     return covered
 
@@ -419,14 +430,14 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     d = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / d
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return max(0.0, centre - half), min(1.0, centre + half)
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return lo, hi
 
 
 def t_interval(values, confidence: float = 0.95) -> tuple[float, float, float]:
     """(mean, low, high): Student-t interval of the mean of the finite ``values`` (NaN bounds
     with fewer than two; all NaN with none)."""
-    from scipy.stats import t as student_t
-
     x = np.asarray(values, dtype=np.float64)
     x = x[np.isfinite(x)]
     if x.size == 0:
@@ -434,7 +445,7 @@ def t_interval(values, confidence: float = 0.95) -> tuple[float, float, float]:
     m = float(x.mean())
     if x.size < 2:
         return m, float("nan"), float("nan")
-    h = float(student_t.ppf(0.5 + confidence / 2, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size))
+    h = float(stdtrit(x.size - 1, 0.5 + confidence / 2) * x.std(ddof=1) / math.sqrt(x.size))
     return m, m - h, m + h
 
 
