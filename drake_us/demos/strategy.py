@@ -210,7 +210,7 @@ def initial_state(habits: Habits, yaw: float = 0.0, search_dir: float = 1.0,
 
 def strategy_step(s: StrategyState, view: tuple[float, float, float], t: int,
                   align_done: bool, h: Habits, dt: float,
-                  rng: np.random.Generator) -> StrategyState:
+                  rng: np.random.Generator, rendered_yaw: float | None = None) -> StrategyState:
     """One frame of the strategy: the state after acting on ``view`` (of the previous frame).
 
     Args:
@@ -221,6 +221,10 @@ def strategy_step(s: StrategyState, view: tuple[float, float, float], t: int,
       align_done: whether the vertical alignment is over (ALIGN then goes to SEARCH).
       h: the habits; dt: the frame period (s).
       rng: draws the search's small yaw jitter (SEARCH only).
+      rendered_yaw: the yaw (rad) of the frame ``view`` was taken from, which the long-axis
+        search remembers with the largest view; None: the commanded ``s.yaw`` (the data set's
+        hand executes its command at once; a robot behind a rate-limited controller lags it,
+        and the closed-loop expert passes the measured yaw).
 
     Pure apart from the draws from ``rng``; ``t_phase`` counts this frame.
     """
@@ -247,10 +251,11 @@ def strategy_step(s: StrategyState, view: tuple[float, float, float], t: int,
     elif phase == Phase.LONG_AXIS:
         # Turn one way, then the other, remembering where the kidney looked largest; then
         # settle there. The long axis is anatomy, so demos agree on it.
+        seen_yaw = yaw if rendered_yaw is None else float(rendered_yaw)
         if t_phase == 0:
-            yaw_start, best_yaw, best_area = yaw, yaw, area
+            yaw_start, best_yaw, best_area = yaw, seen_yaw, area
         elif area > best_area:
-            best_area, best_yaw = area, yaw  # the yaw that rendered `area`
+            best_area, best_yaw = area, seen_yaw  # the yaw that rendered `area`
         k = t_phase / max(h.long_axis_T, 1)
         if k < 0.35:
             target = yaw_start + h.yaw_dir * h.yaw_span * (k / 0.35)
