@@ -20,15 +20,17 @@ from drake_us.examination.scores import (
     bootstrap_interval,
     format_table,
     held_view,
+    kidney_fraction_of,
     kidney_long_axis_S,
     kidney_voxels,
+    label_counts,
     plane_coverage,
     sinus_fraction,
     t_interval,
     wilson_interval,
 )
 from drake_us.geometry import matrix_to_quat
-from drake_us.ultrasound import UltrasoundSimulator
+from drake_us.ultrasound import UltrasoundSimulator, kidney_fraction
 
 N_PIX = 224 * 224
 
@@ -72,10 +74,18 @@ def run_from(labels, q=(1.0, 0, 0, 0), p=(0.0, 0, 0), force=8.0, phase=2, rate_h
                       np.full(n, force), labels, np.broadcast_to(phase, (n,)))
 
 
-def test_fractions():
+def test_fractions(patient):
     lab = label_map(100, 50)
     assert sinus_fraction(lab[None])[0] == pytest.approx(2500 / 10000)
     assert sinus_fraction(np.full((1, 224, 224), Tissue.FAT, np.uint8))[0] == 0.0
+    # the kidney fraction from label counts is the ultrasound package's own definition
+    sim = UltrasoundSimulator(patient)
+    _, labs = sim.render_batch(np.array([[1.0, 0, 0, 0], [0.9962, 0.0872, 0, 0]]),
+                               np.zeros((2, 3)), np.array([1.0, 9.0]))
+    assert np.allclose(kidney_fraction_of(label_counts(labs)), kidney_fraction(labs))
+    assert (labs == Tissue.NONE).any()  # the denominator excludes the uncoupled sector
+    with pytest.raises(ScoreError, match="labels outside"):
+        label_counts(np.full((1, 224, 224), 40, np.int16))
 
 
 def test_long_axis_held_1_2_s_passes_and_0_8_s_fails(scorer):
@@ -177,6 +187,9 @@ def test_coverage_of_a_full_sweep_and_of_a_single_plane(patient):
     qs = np.array([quat_multiply(q0, quat_from_axis_angle([1.0, 0, 0], f)) for f in fans])
     poses = np.concatenate([qs, np.tile(p0 + [0, 0, 0.005], (len(fans), 1))], axis=1)
     assert plane_coverage(vox, poses).mean() > 0.95
+    # a held probe is one plane however long it is held (and poses repeat bit for bit)
+    held = np.repeat(np.concatenate([q, p])[None], 50, axis=0)
+    assert np.array_equal(plane_coverage(vox, held), plane_coverage(vox, held[:1]))
     # a plane far away from the kidney covers nothing; the beam pointing out of the body neither
     far = np.concatenate([q, p + [0.3, 0, 0]])[None]
     assert plane_coverage(vox, far).mean() == 0.0

@@ -50,11 +50,15 @@ from scipy.special import stdtrit
 
 from drake_us.anatomy import Patient, Tissue
 from drake_us.geometry import quat_to_matrix
-from drake_us.ultrasound import ProbeSpec, kidney_fraction
+from drake_us.ultrasound import ProbeSpec
 
 #: The supervisor's SCAN phase (``drake_us.control.Phase.SCAN``).
 SCAN_PHASE = 2
 IMAGE_SIZE = 224
+#: ``plane_coverage`` treats poses this close to an earlier one as the same plane (m, quaternion
+#: entries): 0.1 mm and about 0.01°.
+DEDUPE_M = 1e-4
+DEDUPE_Q = 1e-4
 
 
 class ScoreError(ValueError):
@@ -134,13 +138,40 @@ class EpisodeRun:
 # ------------------------------------------------------------------------------- per frame
 
 
-def sinus_fraction(labels) -> NDArray[np.float64]:
-    """Renal-sinus pixels / kidney pixels per frame ``[N]`` of labels ``[N, H, W]`` (0 where no
-    kidney shows)."""
+def label_counts(labels) -> NDArray[np.int64]:
+    """Pixels per tissue label, ``[N, NUM_TISSUES]``, of label maps ``[N, H, W]``."""
     lab = np.asarray(labels)
-    kid = ((lab >= Tissue.KIDNEY_CAPSULE) & (lab <= Tissue.RENAL_SINUS)).sum(axis=(-2, -1))
-    sin = (lab == Tissue.RENAL_SINUS).sum(axis=(-2, -1))
-    return np.where(kid > 0, sin / np.maximum(kid, 1), 0.0).astype(np.float64)
+    if lab.ndim != 3:
+        raise ScoreError(f"label_counts: labels must be [N, H, W], got {lab.shape}")
+    n = len(Tissue)
+    out = np.zeros((lab.shape[0], n), dtype=np.int64)
+    for i, frame in enumerate(lab):
+        c = np.bincount(frame.ravel().astype(np.intp, copy=False), minlength=n)
+        if c.size > n or (frame.size and frame.min() < 0):
+            raise ScoreError(f"label_counts: frame {i} has labels outside 0..{n - 1}")
+        out[i] = c
+    return out
+
+
+def _kidney_pixels(counts: NDArray[np.int64]) -> NDArray[np.int64]:
+    return counts[:, int(Tissue.KIDNEY_CAPSULE):int(Tissue.RENAL_SINUS) + 1].sum(axis=1)
+
+
+def kidney_fraction_of(counts: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Kidney pixels / in-sector coupled (not ``NONE``) pixels per frame, from ``label_counts``
+    (the definition of ``drake_us.ultrasound.kidney_fraction``)."""
+    kid = _kidney_pixels(counts)
+    valid = counts.sum(axis=1) - counts[:, int(Tissue.NONE)]
+    return np.where(valid > 0, kid / np.maximum(valid, 1), 0.0).astype(np.float64)
+
+
+def sinus_fraction(labels=None, counts: NDArray[np.int64] | None = None) -> NDArray[np.float64]:
+    """Renal-sinus pixels / kidney pixels per frame ``[N]`` of labels ``[N, H, W]`` (or of their
+    ``label_counts``); 0 where no kidney shows."""
+    c = label_counts(labels) if counts is None else counts
+    kid = _kidney_pixels(c)
+    return np.where(kid > 0, c[:, int(Tissue.RENAL_SINUS)] / np.maximum(kid, 1), 0.0
+                    ).astype(np.float64)
 
 
 def kidney_long_axis_S(patient: Patient) -> NDArray[np.float64]:
@@ -197,8 +228,8 @@ class LongAxisReference:
         f = np.array(todo, dtype=np.float64) * self.bin_N
         _, labels = self.renderer.render_batch(np.tile(self.q_SP, (n, 1)),
                                                np.tile(self.p_SP, (n, 1)), f)
-        for b, kf, sf in zip(todo, np.atleast_1d(kidney_fraction(labels)),
-                             sinus_fraction(labels)):
+        counts = label_counts(labels)
+        for b, kf, sf in zip(todo, kidney_fraction_of(counts), sinus_fraction(counts=counts)):
             self._fraction[b] = float(kf)
             self._sinus[b] = float(sf)
 
@@ -315,6 +346,12 @@ def plane_coverage(voxels_S, pose_S, probe: ProbeSpec | None = None,
     r = probe.radius_m
     half_angle = 0.5 * probe.sector_angle_rad
     half_width = 0.5 * probe.image_size * probe.pixel_size_m
+    # A pose within DEDUPE_M (position) and DEDUPE_Q (quaternion entries) of an earlier one
+    # adds (almost) nothing: a held probe is one plane.
+    key = np.concatenate([np.round(poses[:, :4] / DEDUPE_Q), np.round(poses[:, 4:] / DEDUPE_M)],
+                         axis=1)
+    _, first = np.unique(key, axis=0, return_index=True)
+    poses = poses[np.sort(first)]
     R_all = quat_to_matrix(poses[:, :4])                       # [N, 3, 3] R_SP
     off_all = np.einsum("nj,nji->ni", poses[:, 4:] - centre, R_all)  # face centre in P axes
     # Planes farther than the voxels' extent from their centroid cannot touch any voxel.
@@ -323,21 +360,23 @@ def plane_coverage(voxels_S, pose_S, probe: ProbeSpec | None = None,
     for a in range(0, R_all.shape[0], chunk):
         R = R_all[a:a + chunk]
         off = off_all[a:a + chunk]
-        # y_P of every voxel for every pose, [V, n]: (v − p) · y_P.
-        y = V @ np.ascontiguousarray(R[:, :, 1].T)
+        todo = np.flatnonzero(~covered)                        # only voxels not yet covered
+        if todo.size == 0:
+            break
+        Vt = V[todo]
+        # y_P of every such voxel for every pose, [U, n]: (v − p) · y_P.
+        y = Vt @ np.ascontiguousarray(R[:, :, 1].T)
         y -= off[:, 1]
-        near = np.abs(y) <= half_thickness_m
-        near &= ~covered[:, None]
-        vi, ni = np.nonzero(near)
+        vi, ni = np.nonzero(np.abs(y) <= half_thickness_m)
         if vi.size == 0:
             continue
-        Vi = V[vi]
+        Vi = Vt[vi]
         x = np.einsum("kj,kj->k", Vi, R[ni, :, 0]) - off[ni, 0]
         z = np.einsum("kj,kj->k", Vi, R[ni, :, 2]) - off[ni, 2] + np.float32(r)
         rho = np.hypot(x, z)
         inside = ((rho >= r) & (rho <= r + probe.depth_m)
                   & (np.abs(np.arctan2(x, z)) <= half_angle) & (np.abs(x) <= half_width))
-        covered[vi[inside]] = True
+        covered[todo[vi[inside]]] = True
     return covered
 
 
@@ -381,10 +420,10 @@ class EpisodeScorer:
 
     def frame_features(self, run: EpisodeRun) -> dict[str, NDArray]:
         """Per-frame quantities behind the scores (all [N])."""
-        kf = np.atleast_1d(kidney_fraction(run.labels)) if len(run) else np.zeros(0)
+        counts = label_counts(run.labels)
         return {
-            "kidney_fraction": kf,
-            "sinus_fraction": sinus_fraction(run.labels),
+            "kidney_fraction": kidney_fraction_of(counts),
+            "sinus_fraction": sinus_fraction(counts=counts),
             "reference_fraction": self.reference.fraction(run.normal_force_N),
             "plane_to_long_axis_rad": plane_to_axis_angle_rad(run.pose_S[:, :4],
                                                               self.long_axis_S),
