@@ -6,9 +6,11 @@
   ``score`` of one synthetic 60 s episode at 10 Hz (600 frames: a fan sweep with a short-axis
   quarter turn, labels rendered by the ultrasound simulator, forces 4-12 N so several reference
   bins are rendered), wall and CPU time.
+* Expert episodes: the expert driving the station (``systems/sim.yaml``) in closed loop from
+  the nominal placement, recorded (``EpisodeRecorder``) and scored; sim, wall and CPU time.
 
     .venv/bin/python benchmarks/bench_examination.py [--volunteers 1-24] [--placements 11]
-        [--json out.json]
+        [--expert-volunteers 13] [--expert-scan-s 40] [--json out.json]
 """
 
 from __future__ import annotations
@@ -86,19 +88,84 @@ def bench_scores(volunteer: int) -> dict:
             "scores": s.as_dict()}
 
 
+def expert_episode(volunteer: int, scan_s: float, scenario: str = "sim", seed: int = 0,
+                   short_axis: bool | None = None) -> dict:
+    """The expert driving the station in closed loop from the nominal placement: approach, 4 s
+    alignment, ``scan_s`` of examination, retract; recorded and scored."""
+    from dataclasses import replace
+
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from drake_us.anatomy import make_patient
+    from drake_us.cohort import volunteer as cohort_volunteer
+    from drake_us.control import Phase, SupervisorConfig
+    from drake_us.examination.scores import EpisodeRun, EpisodeScorer
+    from drake_us.station import MakeScanStation, load_scenario, seed_station_context
+    from drake_us.systems.controller import ScanControllerConfig
+    from drake_us.systems.episode_recorder import EpisodeRecorder
+    from drake_us.systems.expert import AddExpertScanController, expert_habits
+
+    sc = load_scenario(scenario, overrides=[f"volunteer={volunteer}", "meshcat.enabled=false"])
+    builder = DiagramBuilder()
+    station = builder.AddSystem(MakeScanStation(sc))
+    h = expert_habits(cohort_volunteer(volunteer).bmi, seed=seed, scan_duration_s=scan_s)
+    if short_axis is not None:
+        h = replace(h, short_axis=bool(short_axis))
+    cfg = replace(ScanControllerConfig(),
+                  supervisor=SupervisorConfig(align_duration=4.0, scan_duration=scan_s))
+    parts = AddExpertScanController(builder, station, h, controller_config=cfg, seed=seed)
+    rec = builder.AddSystem(EpisodeRecorder(parts.expert.period_s, 0.002))
+    for src, dst in (("probe.pose_S", "probe_pose_S"), ("ultrasound.contact", "contact"),
+                     ("ultrasound.labels", "labels")):
+        builder.Connect(station.GetOutputPort(src), rec.GetInputPort(dst))
+    builder.Connect(parts.controller.GetOutputPort("phase"), rec.GetInputPort("phase"))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    seed_station_context(diagram, ctx, sc.random_seed)
+    ctl_ctx = parts.controller.GetMyContextFromRoot(ctx)
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    t = 0.0
+    while t < scan_s + 30.0 and parts.controller.phase(ctl_ctx) != Phase.DONE:
+        t += 1.0
+        sim.AdvanceTo(t)
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    run = EpisodeRun(**rec.arrays())
+    scores = EpisodeScorer(make_patient(volunteer)).score(run)
+    phases = [int(p) for p in np.unique(np.asarray(rec.arrays()["phase"]))]
+    steps = np.asarray(parts.expert.step_times_s)
+    return {"volunteer": volunteer, "scenario": scenario, "scan_s": scan_s,
+            "short_axis_habit": h.short_axis,
+            "sim_s": ctx.get_time(), "wall_s": wall, "cpu_s": cpu,
+            "rtf_cpu": ctx.get_time() / cpu, "expert_step_ms_p50": 1e3 * float(np.median(steps)),
+            "controller_phases": phases, "faults": [int(e.fault) for e in parts.controller.events
+                                                     if int(e.fault)],
+            "expert_phases_reached": sorted({int(v) for v in parts.expert.phase_log}),
+            "scores": scores.as_dict()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--volunteers", default="1-24")
     ap.add_argument("--placements", type=int, default=11)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--score-volunteer", type=int, default=13)
+    ap.add_argument("--expert-volunteers", default="13",
+                    help="closed-loop expert episodes (nominal placement); '' for none")
+    ap.add_argument("--expert-scan-s", type=float, default=40.0)
+    ap.add_argument("--expert-short-axis", action="store_true",
+                    help="make the expert's short-axis excursion (a habit drawn per seed)")
     ap.add_argument("--json")
     a = ap.parse_args()
     out = {"machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
                       f"{os.cpu_count()} CPUs", "load_1min": os.getloadavg()[0],
            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
            "reach": bench_reach(_volunteers(a.volunteers), a.placements, a.seed),
-           "scores": bench_scores(a.score_volunteer)}
+           "scores": bench_scores(a.score_volunteer),
+           "expert": [expert_episode(v, a.expert_scan_s,
+                                     short_axis=True if a.expert_short_axis else None) for v in
+                      (_volunteers(a.expert_volunteers) if a.expert_volunteers else [])]}
     print(json.dumps(out, indent=1, default=float))
     if a.json:
         with open(a.json, "w") as f:

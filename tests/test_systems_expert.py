@@ -24,6 +24,7 @@ from drake_us.demos.strategy import (
     view_stats,
 )
 from drake_us.geometry import quat_geodesic_deg
+from drake_us.systems.episode_recorder import EpisodeRecorder
 from drake_us.systems.expert import (
     AddExpertScanController,
     ExpertSonographerSystem,
@@ -126,6 +127,11 @@ def test_closed_loop_on_the_ci_station(habits):
     cfg = replace(ScanControllerConfig(), supervisor=SupervisorConfig(align_duration=0.5))
     parts = AddExpertScanController(builder, station, h, controller_config=cfg)
     expert, ctl = parts.expert, parts.controller
+    rec = builder.AddSystem(EpisodeRecorder(expert.period_s, 0.002))
+    for src, dst in (("probe.pose_S", "probe_pose_S"), ("ultrasound.contact", "contact"),
+                     ("ultrasound.labels", "labels")):
+        builder.Connect(station.GetOutputPort(src), rec.GetInputPort(dst))
+    builder.Connect(ctl.GetOutputPort("phase"), rec.GetInputPort("phase"))
     logs = {name: LogVectorOutput(port, builder, 0.1) for name, port in (
         ("q", expert.GetOutputPort("q_SP_target")), ("w", expert.GetOutputPort("wrench_target")),
         ("expert_phase", expert.GetOutputPort("expert_phase")),
@@ -157,3 +163,16 @@ def test_closed_loop_on_the_ci_station(habits):
     pose = L["pose"].T
     assert quat_geodesic_deg(pose[-1, :4], [1, 0, 0, 0]) > 2.0
     assert L["fz"][2].max() < 25.0 and L["fz"][2, -1] > 2.0
+    # the recorded frames are what the examination scores read
+    from drake_us.anatomy import make_patient
+    from drake_us.examination.scores import EpisodeRun, EpisodeScorer
+
+    run = EpisodeRun(**rec.arrays())
+    assert len(run) == 25 and run.scan.sum() >= 10
+    assert np.all(run.normal_force_N[run.scan] > 2.0)
+    t_log = logs["pose"].FindLog(ctx).sample_times()
+    k = int(np.argmin(np.abs(t_log - run.time_s[-1])))  # the logger's sample 2 ms before
+    assert abs(t_log[k] - run.time_s[-1]) < 0.005
+    assert np.allclose(run.pose_S[-1], L["pose"][:, k], atol=1e-3)
+    scores = EpisodeScorer(make_patient(scenario.volunteer)).score(run)
+    assert scores.n_scan_frames == run.scan.sum() and 0.0 < scores.coverage < 1.0

@@ -18,5 +18,11 @@ Skill and control systems (issue 8):
 * ``AddSkillScanController(builder, station, model, ...)`` — wires encoder -> policy ->
   controller onto a station: the composition API (``drake_us.systems.scan``, docs/scan.md).
 
+The expert (issue 12):
+
+* ``ExpertSonographerSystem`` — the synthetic sonographer's strategy reading the station's label
+  map, with ``SkillPolicySystem``'s outputs; ``AddExpertScanController(builder, station,
+  habits, ...)`` wires expert -> controller (``drake_us.systems.expert``, docs/examination.md).
+
 Import them from their modules (this package imports nothing heavy on its own).
 """

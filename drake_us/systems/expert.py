@@ -120,6 +120,8 @@ class ExpertSonographerSystem(LeafSystem):
         self.seed = int(seed)
         self.kidney_labels = np.asarray([int(k) for k in kidney_labels])
         self.step_times_s: list[float] = []
+        #: The strategy's phase after each tick (a log, like ``step_times_s``; never read back).
+        self.phase_log: list[int] = []
         s0 = initial_state(habits, search_dir=search_dir)
         x0 = np.zeros(_SIZE)
         x0[:STATE_SIZE] = s0.to_vector()
@@ -191,6 +193,7 @@ class ExpertSonographerSystem(LeafSystem):
         x[_COUNT] += 1.0
         x[_W] = np.concatenate([quat_canonical(s.q_SP), [0.0, 0.0, s.f_cmd, 0.0, 0.0, 0.0]])
         discrete_state.get_mutable_vector(self._state).SetFromVector(x)
+        self.phase_log.append(int(s.phase))
         self.step_times_s.append(time.perf_counter() - t0)
 
 
