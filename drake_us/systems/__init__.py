@@ -18,6 +18,12 @@ Skill and control systems:
 * ``AddSkillScanController(builder, station, model, ...)`` — wires encoder -> policy ->
   controller onto a station: the composition API (``drake_us.systems.scan``, docs/scan.md).
 
+The expert:
+
+* ``ExpertSonographerSystem`` — the synthetic sonographer's strategy reading the station's label
+  map, with ``SkillPolicySystem``'s outputs; ``AddExpertScanController(builder, station,
+  habits, ...)`` wires expert -> controller (``drake_us.systems.expert``, docs/examination.md).
+
 Settings: ``SkillConfig`` (the scenario's ``skill:`` section, ``drake_us.systems.config``) and
 ``ScanControllerConfig`` (``controller:``, ``drake_us.control.config``).
 
@@ -27,6 +33,7 @@ Everything above is importable from here: ``from drake_us.systems import AddSkil
 from drake_us.control.config import ScanControllerConfig
 from drake_us.systems.config import SkillConfig
 from drake_us.systems.controller import DIAGNOSTICS, ScanController
+from drake_us.systems.expert import AddExpertScanController, ExpertSonographerSystem
 from drake_us.systems.frame_pose import RelativeFramePose
 from drake_us.systems.ft_sensor import FtSensor
 from drake_us.systems.scan import (
@@ -39,7 +46,8 @@ from drake_us.systems.skills import MaeEncoderSystem, SkillPolicySystem, SkillSt
 from drake_us.systems.ultrasound_probe import UltrasoundProbe
 
 __all__ = [
-    "AddSkillScanController", "DIAGNOSTICS", "FtSensor", "MaeEncoderSystem", "RelativeFramePose",
+    "AddExpertScanController", "AddSkillScanController", "DIAGNOSTICS",
+    "ExpertSonographerSystem", "FtSensor", "MaeEncoderSystem", "RelativeFramePose",
     "ScanController", "ScanControllerConfig", "SkillConfig", "SkillPolicySystem",
     "SkillScanSystems", "SkillStateFromSensors", "UltrasoundProbe", "load_skill_model",
     "station_scan_frame",
