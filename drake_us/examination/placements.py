@@ -32,9 +32,14 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.math import RigidTransform
 
-from drake_us.demos.strategy import orientation
-from drake_us.geometry import quat_canonical, quat_from_axis_angle, quat_multiply, quat_to_matrix
+from drake_us.anatomy import make_patient
+from drake_us.arm import IK_SEED, make_arm_plant, solve_start_pose
+from drake_us.geometry import quat_to_matrix, to_drake_transform
+from drake_us.station.patient import placement_pose_S, placement_start_pose_S, start_pose_world
+from drake_us.station.scenario import PlacementConfig
+from drake_us.station.station import FACE_SIZE_M
 
 #: The pressed pose's joint positions must lie this close to the skin pose's (rad, max-norm).
 BRANCH_TOLERANCE_RAD = 0.5
@@ -113,17 +118,24 @@ class Placement:
 
     def pose_S(self, torso_radius_m: float) -> tuple[np.ndarray, np.ndarray]:
         """``(q_SP, p_SP)``: the probe's orientation (w, x, y, z, canonical) and face centre (m)
-        in S, the face centre on the skin."""
-        p = self.contact_point_S(torso_radius_m)
-        q_SN = quat_from_axis_angle([1.0, 0.0, 0.0], self.offset_s_m / float(torso_radius_m))
-        q = quat_multiply(q_SN, orientation(self.yaw_rad, self.tilt_rad, self.rock_rad))
-        return quat_canonical(q), p
+        in S, the face centre on the skin (``drake_us.station.patient.placement_pose_S``)."""
+        self.contact_point_S(torso_radius_m)  # checks the arc offset
+        return placement_pose_S(self.yaw_rad, self.tilt_rad, self.rock_rad, self.offset_x_m,
+                                self.offset_s_m, torso_radius_m)
 
     def X_SP(self, torso_radius_m: float):
         """The pose as a ``pydrake.math.RigidTransform`` (P in S)."""
-        from drake_us.geometry import to_drake_transform
-
         return to_drake_transform(*self.pose_S(torso_radius_m))
+
+    def config(self) -> PlacementConfig:
+        """The scenario's ``placement:`` section for this placement."""
+        return PlacementConfig(self.yaw_rad, self.tilt_rad, self.rock_rad, self.offset_x_m,
+                               self.offset_s_m)
+
+    def overrides(self) -> list[str]:
+        """``--set`` overrides that start a scan from this placement."""
+        return [f"placement.{k}={getattr(self, k)!r}" for k in (
+            "yaw_rad", "tilt_rad", "rock_rad", "offset_x_m", "offset_s_m")]
 
     def beam_angle_rad(self, torso_radius_m: float) -> float:
         """Angle between the beam axis z_P and the skin's inward normal (rad)."""
@@ -223,9 +235,6 @@ class Reachability:
 
     def __init__(self, volunteer_id: int, patient=None, arm_plant=None,
                  press_depth_m: float | None = None, force_limit_N: float = 25.0) -> None:
-        from drake_us.anatomy import make_patient
-        from drake_us.station import make_arm_plant, start_pose_world
-
         self.volunteer = int(volunteer_id)
         self.patient = patient if patient is not None else make_patient(self.volunteer)
         self.arm_plant = arm_plant if arm_plant is not None else make_arm_plant()
@@ -241,10 +250,9 @@ class Reachability:
         return float(self.patient.torso_radius_m)
 
     def X_WP(self, placement: Placement, depth_m: float = 0.0):
-        """World pose of the probe face at ``placement``, ``depth_m`` along its beam (m)."""
-        from pydrake.math import RigidTransform
-
-        X_SP = placement.X_SP(self.torso_radius_m)
+        """World pose of the probe face at the station's start pose for ``placement`` (lifted
+        clear of the skin, ``placement_start_pose_S``), ``depth_m`` along its beam (m)."""
+        X_SP = placement_start_pose_S(placement, self.torso_radius_m, FACE_SIZE_M)
         return self.X_WS @ X_SP @ RigidTransform([0.0, 0.0, float(depth_m)])
 
     def solve(self, placement: Placement) -> tuple[np.ndarray, bool]:
@@ -259,9 +267,6 @@ class Reachability:
     def _solve(self, X_WP, q_near: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
         """IK from the station's seed, then from ``q_near`` (the solver can fail from one seed
         and succeed from the other); the first success."""
-        from drake_us.station import solve_start_pose
-        from drake_us.station.station import IK_SEED
-
         q = IK_SEED
         for seed in (IK_SEED,) if q_near is None else (IK_SEED, q_near):
             q, ok = solve_start_pose(self.arm_plant, X_WP, q_seed=seed)

@@ -48,9 +48,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import stdtrit
 
-from drake_us.anatomy import Patient, Tissue
+from drake_us.anatomy import Patient, Tissue, default_seed, make_patient
 from drake_us.geometry import quat_to_matrix
-from drake_us.ultrasound import ProbeSpec
+from drake_us.ultrasound import ProbeSpec, UltrasoundSimulator
 
 #: The supervisor's SCAN phase (``drake_us.control.Phase.SCAN``).
 SCAN_PHASE = 2
@@ -202,7 +202,6 @@ class LongAxisReference:
     def __init__(self, patient: Patient, renderer=None, bin_N: float = 1.0,
                  max_force_N: float = 25.0) -> None:
         if renderer is None:
-            from drake_us.ultrasound import UltrasoundSimulator
 
             renderer = UltrasoundSimulator(patient)
         if not (bin_N > 0 and max_force_N >= bin_N):
@@ -252,7 +251,6 @@ _REFERENCES: dict[tuple[int, int, float], LongAxisReference] = {}
 def long_axis_reference(volunteer_id: int, bin_N: float = 1.0) -> LongAxisReference:
     """The cached ``LongAxisReference`` of volunteer ``volunteer_id``'s default patient model
     (one per process, volunteer and bin width)."""
-    from drake_us.anatomy import default_seed, make_patient
 
     key = (int(volunteer_id), default_seed(volunteer_id), float(bin_N))
     if key not in _REFERENCES:

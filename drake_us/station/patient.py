@@ -27,6 +27,7 @@ World layout (documented in docs/station.md), all metres:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -35,6 +36,8 @@ from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_us.anatomy import make_patient
 from drake_us.cohort import Volunteer, volunteer
+from drake_us.demos.strategy import orientation
+from drake_us.geometry import quat_canonical, quat_from_axis_angle, quat_multiply, quat_to_matrix
 from drake_us.ultrasound import ProbeSpec, UltrasoundSimulator
 
 #: Mattress top height in the world (m): the arm is mounted on a stand beside the bed.
@@ -140,3 +143,40 @@ def default_patient(volunteer_id: int):
 def default_renderer(patient) -> UltrasoundSimulator:
     """The station's default image source: the B-mode simulator with the default probe."""
     return UltrasoundSimulator(patient, ProbeSpec())
+
+
+def placement_pose_S(yaw_rad: float, tilt_rad: float, rock_rad: float, offset_x_m: float,
+                     offset_s_m: float, torso_radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(q_SP, p_SP)`` of a placement (``PlacementConfig``'s fields): the face centre on the skin
+    cylinder of radius ``torso_radius_m`` at ``(offset_x, R sin φ, R − R cos φ)``, ``φ = s / R``,
+    oriented ``R_x(φ) · orientation(yaw, tilt, rock)`` (the skin-normal frame, then the
+    sonographer's z-x-y angles, ``drake_us.demos.strategy.orientation``). Canonical quaternion."""
+    R = float(torso_radius_m)
+    if not (math.isfinite(R) and R > 0):
+        raise ValueError(f"placement: torso radius must be positive, got {R}")
+    if abs(offset_s_m) >= 0.5 * math.pi * R:
+        raise ValueError(f"placement: arc offset {offset_s_m} m is beyond a quarter of the torso "
+                         f"(radius {R} m)")
+    phi = offset_s_m / R
+    p = np.array([offset_x_m, R * math.sin(phi), R - R * math.cos(phi)])
+    q_SN = quat_from_axis_angle([1.0, 0.0, 0.0], phi)
+    q = quat_multiply(q_SN, orientation(yaw_rad, tilt_rad, rock_rad))
+    return quat_canonical(q), p
+
+
+def placement_start_pose_S(placement, torso_radius_m: float,
+                           face_size_m: tuple[float, float]) -> RigidTransform:
+    """X_SP the station starts from: the placement's pose lifted along −z_P until no corner of the
+    face (``face_size_m``: array × elevation, m) is below the skin's tangent plane at the contact
+    point (the approach descends from there)."""
+    q, p = placement_pose_S(placement.yaw_rad, placement.tilt_rad, placement.rock_rad,
+                            placement.offset_x_m, placement.offset_s_m, torso_radius_m)
+    R_SP = quat_to_matrix(q)
+    phi = placement.offset_s_m / float(torso_radius_m)
+    n_S = np.array([0.0, -math.sin(phi), math.cos(phi)])  # inward skin normal at the point
+    hx, hy = 0.5 * face_size_m[0], 0.5 * face_size_m[1]
+    corners = np.array([[sx * hx, sy * hy, 0.0] for sx in (-1, 1) for sy in (-1, 1)])
+    depth = corners @ (R_SP.T @ n_S)  # how far below the tangent plane each corner is
+    along = float(R_SP[:, 2] @ n_S)   # cos of the beam's angle to the normal
+    lift = max(0.0, float(depth.max())) / max(along, 1e-6)
+    return RigidTransform(RotationMatrix(R_SP), p - lift * R_SP[:, 2])

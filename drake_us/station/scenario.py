@@ -123,6 +123,26 @@ class FtSensorConfig:
 
 
 @dc.dataclass
+class PlacementConfig:
+    """Where the probe starts: a placement on the skin near the scan site (angles rad, lengths m).
+
+    All zero (the default): the vertical start pose P = S of the demonstrations. Otherwise the
+    face centre stands on the skin at ``offset_x_m`` (cranial, along S x) and ``offset_s_m`` (arc
+    length around the torso toward +y_S), the probe turned by ``yaw_rad`` about the skin normal,
+    then ``tilt_rad`` about its array axis x_P (the fan) and ``rock_rad`` about its elevation axis
+    y_P, and lifted along its axis until no face corner is below the skin; the controller
+    approaches from there and holds this orientation until the scan starts.
+    ``drake_us.examination.placements`` draws them from a seed.
+    """
+
+    yaw_rad: float = 0.0
+    tilt_rad: float = 0.0
+    rock_rad: float = 0.0
+    offset_x_m: float = 0.0
+    offset_s_m: float = 0.0
+
+
+@dc.dataclass
 class MeshcatConfig:
     """Meshcat (always bound to localhost). ``html_path`` set: record, save standalone HTML."""
 
@@ -163,6 +183,8 @@ class Scenario:
     controller: ScanControllerConfig = dc.field(default_factory=ScanControllerConfig)
     #: The learned skill in the loop: model directory and sampling.
     skill: SkillConfig = dc.field(default_factory=SkillConfig)
+    #: The probe's start placement on the skin (default: the vertical start pose at the site).
+    placement: PlacementConfig = dc.field(default_factory=PlacementConfig)
 
 
 def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
@@ -225,6 +247,23 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
             section.validate()
         except ValueError as e:
             raise bad(key, str(e)) from None
+    pl = s.placement
+    for key in ("yaw_rad", "tilt_rad", "rock_rad", "offset_x_m", "offset_s_m"):
+        v = getattr(pl, key)
+        if not (isinstance(v, (int, float)) and math.isfinite(v)):
+            raise bad(f"placement.{key}", f"must be a finite number, got {v!r}")
+    if abs(pl.yaw_rad) > math.pi:
+        raise bad("placement.yaw_rad", f"must be within ±π, got {pl.yaw_rad}")
+    for key in ("tilt_rad", "rock_rad"):
+        if abs(getattr(pl, key)) > math.radians(45.0):
+            raise bad(f"placement.{key}", f"beyond ±45° the face leaves the skin, got "
+                      f"{getattr(pl, key)} rad")
+    if math.hypot(pl.offset_x_m, pl.offset_s_m) > 0.05:
+        raise bad("placement", "the contact point must be within 50 mm of the scan site")
+    if s.hardware is not None and any(getattr(pl, k) for k in (
+            "yaw_rad", "tilt_rad", "rock_rad", "offset_x_m", "offset_s_m")):
+        raise bad("placement", "the hardware station starts where the arm is: place the probe "
+                  "by hand (a placement is for the simulation)")
     rate = s.hardware.video.rate_hz if s.hardware is not None else s.probe.image_rate_hz
     period = s.skill.image_period_s or 1.0 / rate
     if s.skill.policy_offset_s >= period:

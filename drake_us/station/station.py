@@ -82,6 +82,7 @@ from drake_us.station.patient import (
     default_patient,
     default_renderer,
     matched_torso,
+    placement_start_pose_S,
     scan_frame_in_world,
     start_pose_world,
 )
@@ -214,7 +215,8 @@ def MakeScanStation(
       renderer: ``render(q_SP, p_SP, force_N) -> (image, labels)``; by default
         ``drake_us.ultrasound.UltrasoundSimulator(patient, ProbeSpec())``.
 
-    The arm starts at the vertical start pose (IK), its default command equal to it; the diagram's
+    The arm starts at the start pose (IK): the vertical pose at the scan site, or the scenario's
+    ``placement``, its default command equal to it; the diagram's
     subsystems are named ``plant``, ``scene_graph``, ``iiwa_driver``, ``ft_sensor``,
     ``probe_pose``, ``ultrasound_probe``.
     """
@@ -232,6 +234,8 @@ def MakeScanStation(
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     iiwa, holder = add_arm(plant)
     X_WS0 = start_pose_world(scenario.volunteer, patient)
+    X_WP0 = X_WS0.multiply(placement_start_pose_S(scenario.placement, patient.torso_radius_m,
+                                                  FACE_SIZE_M))
     bed = make_parser(plant).AddModels(url=BED_URL)[0]
     X = scan_frame_in_world(scenario.volunteer, patient)
     plant.WeldFrames(
@@ -259,11 +263,11 @@ def MakeScanStation(
         manager.Apply(CollisionFilterDeclaration().ExcludeBetween(arm_set, bed_set))
 
     arm_plant = make_arm_plant()
-    q0, ok = solve_start_pose(arm_plant, X_WS0)
+    q0, ok = solve_start_pose(arm_plant, X_WP0)
     if not ok:
         raise StationError(
-            f"volunteer {scenario.volunteer}: the vertical start pose at the scan site is not "
-            "reachable within the iiwa's joint limits"
+            f"volunteer {scenario.volunteer}: the start pose (placement {scenario.placement}) "
+            "is not reachable within the iiwa's joint limits"
         )
     plant.SetDefaultPositions(iiwa, q0)
 

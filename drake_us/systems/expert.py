@@ -59,7 +59,7 @@ from drake_us.demos.strategy import (
 )
 from drake_us.geometry import quat_canonical
 from drake_us.systems.controller import ScanController, ScanControllerConfig
-from drake_us.systems.scan import station_scan_frame
+from drake_us.systems.scan import AddScanController, station_image_period
 
 IMAGE_SIZE = 224
 #: The supervisor's SCAN phase (``drake_us.control.Phase.SCAN``).
@@ -215,12 +215,6 @@ class ExpertScanSystems:
         return self.policy
 
 
-def _port(system: System, name: str, kind: str):
-    if kind == "in":
-        return system.GetInputPort(name) if system.HasInputPort(name) else None
-    return system.GetOutputPort(name) if system.HasOutputPort(name) else None
-
-
 def AddExpertScanController(
     builder: DiagramBuilder,
     station: System,
@@ -233,6 +227,7 @@ def AddExpertScanController(
     arm_plant=None,
     X_WS=None,
     q_initial=None,
+    q_SP_start=None,
     prefix: str = "",
 ) -> ExpertScanSystems:
     """Adds expert → controller and connects them to a simulated ``station``.
@@ -248,70 +243,29 @@ def AddExpertScanController(
       controller_config: the ``ScanController``'s (default ``ScanControllerConfig()``).
       image_period_s: default: the station's ``ultrasound_probe`` rate, else 0.1 s.
       offset_s: the expert samples this long after each image (s).
-      seed: the expert's jitter seed. arm_plant, X_WS, q_initial, prefix: as for
-        ``drake_us.systems.scan.AddSkillScanController``.
+      seed: the expert's jitter seed. arm_plant, X_WS, q_initial, q_SP_start, prefix: as for
+        ``drake_us.systems.scan.AddScanController`` (the same wiring as the learned skill's).
     """
-    if arm_plant is None:
-        from drake_us.station import make_arm_plant
-
-        arm_plant = make_arm_plant()
-    if X_WS is None:
-        X_WS = station_scan_frame(station)
-    if q_initial is None:
-        from drake_us.station import station_start_positions
-
-        try:
-            q_initial = station_start_positions(station)
-        except (RuntimeError, AttributeError) as e:
-            raise ValueError(f"AddExpertScanController: the station has no 'plant' with the "
-                             f"iiwa14's default positions ({e}); pass q_initial") from None
     for name in ("ultrasound.labels", "probe.pose_S"):
         if not station.HasOutputPort(name):
             raise ValueError(f"AddExpertScanController: the station has no {name} output (the "
                              "expert needs the simulator's ground truth)")
-    period = image_period_s
-    if period is None:
-        try:
-            period = 1.0 / station.GetSubsystemByName("ultrasound_probe").rate_hz
-        except (RuntimeError, AttributeError):
-            period = 0.1
-    if not (np.isfinite(period) and period > 0):
-        raise ValueError(f"AddExpertScanController: image period {period} s must be positive")
-
+    try:
+        period = station_image_period(station, image_period_s)
+    except ValueError as e:
+        raise ValueError(f"AddExpertScanController: {e}") from None
     expert = builder.AddSystem(ExpertSonographerSystem(habits, period, offset_s, seed))
     expert.set_name(f"{prefix}expert_sonographer")
-    ctl = builder.AddSystem(ScanController(arm_plant, X_WS, q_initial,
-                                           controller_config or ScanControllerConfig()))
-    ctl.set_name(f"{prefix}scan_controller")
-    demux = builder.AddSystem(Demultiplexer([2, 1, 3]))  # (fx fy) (fz) (tx ty tz)
-    demux.set_name(f"{prefix}fz_target")
-
-    pose = station.GetOutputPort("probe.pose_S")
+    try:
+        ctl, demux = AddScanController(
+            builder, station, expert, controller=controller_config, arm_plant=arm_plant,
+            X_WS=X_WS, q_initial=q_initial, q_SP_start=q_SP_start, prefix=prefix)
+    except ValueError as e:
+        raise ValueError(f"AddExpertScanController: {e}") from None
     builder.Connect(station.GetOutputPort("ultrasound.labels"), expert.GetInputPort("labels"))
-    builder.Connect(pose, expert.GetInputPort("probe_pose_S"))
+    builder.Connect(station.GetOutputPort("probe.pose_S"), expert.GetInputPort("probe_pose_S"))
     builder.Connect(ctl.GetOutputPort("phase"), expert.GetInputPort("controller_phase"))
-    image_age = _port(station, "ultrasound.age_s", "out")
-    if image_age is not None:
-        builder.Connect(image_age, expert.GetInputPort("image_age_s"))
-    ft_age = _port(station, "ft.age_s", "out")
-    if ft_age is not None:
-        builder.Connect(ft_age, ctl.GetInputPort("wrench_age_s"))
-
-    builder.Connect(expert.GetOutputPort("q_SP_target"), ctl.GetInputPort("q_SP_target"))
-    builder.Connect(expert.GetOutputPort("wrench_target"), demux.get_input_port(0))
-    builder.Connect(demux.get_output_port(1), ctl.GetInputPort("fz_target"))
-    builder.Connect(expert.GetOutputPort("image_stamp_s"), ctl.GetInputPort("target_stamp_s"))
-    builder.Connect(station.GetOutputPort("iiwa.position_measured"),
-                    ctl.GetInputPort("position_measured"))
-    builder.Connect(station.GetOutputPort("iiwa.velocity_estimated"),
-                    ctl.GetInputPort("velocity_estimated"))
-    builder.Connect(station.GetOutputPort("ft.wrench_T"), ctl.GetInputPort("wrench_T"))
-    builder.Connect(pose, ctl.GetInputPort("probe_pose_S"))
-    builder.Connect(ctl.GetOutputPort("iiwa_position"), station.GetInputPort("iiwa.position"))
-    tau = _port(station, "iiwa.feedforward_torque", "in")
-    if tau is not None:
-        builder.Connect(ctl.GetOutputPort("iiwa_feedforward_torque"), tau)
-    triad = _port(station, "probe.commanded_pose_S", "in")
-    if triad is not None:
-        builder.Connect(ctl.GetOutputPort("commanded_pose_S"), triad)
+    if station.HasOutputPort("ultrasound.age_s"):
+        builder.Connect(station.GetOutputPort("ultrasound.age_s"),
+                        expert.GetInputPort("image_age_s"))
     return ExpertScanSystems(expert, ctl, demux)

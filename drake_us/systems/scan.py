@@ -49,6 +49,7 @@ from pydrake.systems.primitives import Demultiplexer
 
 from drake_us.arm import default_arm_positions, make_arm_plant
 from drake_us.control.config import ScanControllerConfig
+from drake_us.geometry import matrix_to_quat, quat_geodesic_deg
 from drake_us.resources import default_model_dir
 from drake_us.skills import SkillModel
 from drake_us.systems.config import SkillConfig
@@ -89,6 +90,101 @@ def load_skill_model(skill: SkillConfig) -> SkillModel:
     return SkillModel.load(skill.model or default_model_dir(), num_threads=skill.torch_threads)
 
 
+def station_image_period(station: System, image_period_s: float | None = None) -> float:
+    """The image period (s): ``image_period_s`` if given, else the station's ``ultrasound_probe``
+    rate, else 0.1 s (10 Hz, the data set's rate)."""
+    period = image_period_s
+    if period is None:
+        try:
+            period = 1.0 / station.GetSubsystemByName("ultrasound_probe").rate_hz
+        except (RuntimeError, AttributeError):
+            period = 0.1
+    if not (np.isfinite(period) and period > 0):
+        raise ValueError(f"image period {period} s must be positive")
+    return float(period)
+
+
+#: Start orientations within this angle of vertical (rad) are the vertical start pose: the start
+#: IK meets its orientation to 1e-3 rad (``drake_us.arm.solve_start_pose``).
+VERTICAL_TOLERANCE_RAD = 2e-3
+
+
+def start_orientation(arm_plant, X_WS: RigidTransform, q_initial) -> np.ndarray | None:
+    """q_SP (w, x, y, z) of the probe at joint positions ``q_initial``, or None (identity) when it
+    is vertical within ``VERTICAL_TOLERANCE_RAD``."""
+    ctx = arm_plant.CreateDefaultContext()
+    arm_plant.SetPositions(ctx, np.asarray(q_initial, dtype=np.float64))
+    X_WP = arm_plant.GetFrameByName("probe_face").CalcPoseInWorld(ctx)
+    q = matrix_to_quat(X_WS.inverse().multiply(X_WP).rotation().matrix())
+    return None if quat_geodesic_deg(q, [1.0, 0, 0, 0]) < np.degrees(VERTICAL_TOLERANCE_RAD) \
+        else q
+
+
+def AddScanController(
+    builder: DiagramBuilder,
+    station: System,
+    policy: System,
+    *,
+    controller: ScanControllerConfig | None = None,
+    arm_plant=None,
+    X_WS: RigidTransform | None = None,
+    q_initial=None,
+    q_SP_start=None,
+    prefix: str = "",
+) -> tuple[ScanController, Demultiplexer]:
+    """Adds a ``ScanController`` driven by ``policy`` and wires both to ``station``.
+
+    ``policy`` is any system with the skill policy's outputs: ``q_SP_target`` (4),
+    ``wrench_target`` (6; its fz is the force target) and ``image_stamp_s`` (1) — the learned skill
+    (``SkillPolicySystem``), the expert (``ExpertSonographerSystem``) or a constant policy. The
+    station ports used are listed in the module docstring. ``q_SP_start``: the orientation held
+    while approaching and aligning; default: the orientation of the start pose ``q_initial``
+    (the scenario's placement), identity when that is vertical within the start IK's tolerance.
+    Returns the controller and the demultiplexer of the wrench target.
+    """
+    controller = controller or ScanControllerConfig()
+    if arm_plant is None:
+        arm_plant = make_arm_plant()
+    if X_WS is None:
+        X_WS = station_scan_frame(station)
+    if q_initial is None:
+        try:
+            q_initial = default_arm_positions(station.GetSubsystemByName("plant"))
+        except (RuntimeError, AttributeError) as e:
+            raise ValueError(f"the station has no 'plant' with the iiwa14's default positions "
+                             f"({e}); pass q_initial") from None
+    if q_SP_start is None:
+        q_SP_start = start_orientation(arm_plant, X_WS, q_initial)
+    ctl = builder.AddSystem(ScanController(arm_plant, X_WS, q_initial, controller,
+                                           q_SP_start=q_SP_start))
+    ctl.set_name(f"{prefix}scan_controller")
+    demux = builder.AddSystem(Demultiplexer([2, 1, 3]))  # (fx fy) (fz) (tx ty tz)
+    demux.set_name(f"{prefix}fz_target")
+    ft_age = _port(station, "ft.age_s", "out")
+    if ft_age is not None:
+        builder.Connect(ft_age, ctl.GetInputPort("wrench_age_s"))
+    builder.Connect(policy.GetOutputPort("q_SP_target"), ctl.GetInputPort("q_SP_target"))
+    builder.Connect(policy.GetOutputPort("wrench_target"), demux.get_input_port(0))
+    builder.Connect(demux.get_output_port(1), ctl.GetInputPort("fz_target"))
+    builder.Connect(policy.GetOutputPort("image_stamp_s"), ctl.GetInputPort("target_stamp_s"))
+    builder.Connect(station.GetOutputPort("iiwa.position_measured"),
+                    ctl.GetInputPort("position_measured"))
+    builder.Connect(station.GetOutputPort("iiwa.velocity_estimated"),
+                    ctl.GetInputPort("velocity_estimated"))
+    builder.Connect(station.GetOutputPort("ft.wrench_T"), ctl.GetInputPort("wrench_T"))
+    pose = _port(station, "probe.pose_S", "out")
+    if pose is not None:
+        builder.Connect(pose, ctl.GetInputPort("probe_pose_S"))
+    builder.Connect(ctl.GetOutputPort("iiwa_position"), station.GetInputPort("iiwa.position"))
+    tau = _port(station, "iiwa.feedforward_torque", "in")
+    if tau is not None:
+        builder.Connect(ctl.GetOutputPort("iiwa_feedforward_torque"), tau)
+    triad = _port(station, "probe.commanded_pose_S", "in")
+    if triad is not None:
+        builder.Connect(ctl.GetOutputPort("commanded_pose_S"), triad)
+    return ctl, demux
+
+
 def AddSkillScanController(
     builder: DiagramBuilder,
     station: System,
@@ -100,6 +196,7 @@ def AddSkillScanController(
     arm_plant=None,
     X_WS: RigidTransform | None = None,
     q_initial=None,
+    q_SP_start=None,
     prefix: str = "",
 ) -> SkillScanSystems:
     """Adds encoder → policy → controller and connects them to ``station``.
@@ -118,6 +215,8 @@ def AddSkillScanController(
       X_WS: the scan frame in the world; default: frame ``S`` of the station's ``plant``.
       q_initial: the command before the first tick (rad); default: the station plant's default
         arm positions (the start pose).
+      q_SP_start: the start orientation (default: the station's start pose, see
+        ``AddScanController``).
       prefix: prepended to the added systems' names (to add several).
 
     Returns the added systems (``SkillScanSystems``).
@@ -128,41 +227,15 @@ def AddSkillScanController(
     skill.validate()
     if model is None:
         model = load_skill_model(skill)
-    if arm_plant is None:
-        arm_plant = make_arm_plant()
-    if X_WS is None:
-        X_WS = station_scan_frame(station)
-    if q_initial is None:
-        try:
-            q_initial = default_arm_positions(station.GetSubsystemByName("plant"))
-        except (RuntimeError, AttributeError) as e:
-            raise ValueError(f"AddSkillScanController: the station has no 'plant' with the "
-                             f"iiwa14's default positions ({e}); pass q_initial") from None
-    period = skill.image_period_s
-    if period is None:
-        try:
-            period = 1.0 / station.GetSubsystemByName("ultrasound_probe").rate_hz
-        except (RuntimeError, AttributeError):
-            period = 0.1
-    if not (np.isfinite(period) and period > 0):
-        raise ValueError(f"AddSkillScanController: image period {period} s must be positive")
-
+    period = station_image_period(station, skill.image_period_s)
     enc = builder.AddSystem(MaeEncoderSystem(model.encoder, period, skill.encoder_offset_s))
     enc.set_name(f"{prefix}mae_encoder")
     pol = builder.AddSystem(SkillPolicySystem(model.policy, period, skill.policy_offset_s))
     pol.set_name(f"{prefix}skill_policy")
-    ctl = builder.AddSystem(ScanController(arm_plant, X_WS, q_initial, controller))
-    ctl.set_name(f"{prefix}scan_controller")
-    demux = builder.AddSystem(Demultiplexer([2, 1, 3]))  # (fx fy) (fz) (tx ty tz)
-    demux.set_name(f"{prefix}fz_target")
-
     builder.Connect(station.GetOutputPort("ultrasound.image"), enc.GetInputPort("image"))
     image_age = _port(station, "ultrasound.age_s", "out")
     if image_age is not None:
         builder.Connect(image_age, enc.GetInputPort("image_age_s"))
-    ft_age = _port(station, "ft.age_s", "out")
-    if ft_age is not None:
-        builder.Connect(ft_age, ctl.GetInputPort("wrench_age_s"))
     builder.Connect(enc.GetOutputPort("feature"), pol.GetInputPort("feature"))
     builder.Connect(enc.GetOutputPort("image_stamp_s"), pol.GetInputPort("image_stamp_s"))
     measured_w = None
@@ -176,24 +249,11 @@ def AddSkillScanController(
         builder.Connect(pose, measured_w.GetInputPort("probe_pose_S"))
         builder.Connect(station.GetOutputPort("ft.wrench_T"), measured_w.GetInputPort("wrench_T"))
         builder.Connect(measured_w.GetOutputPort("w_measured"), pol.GetInputPort("w_measured"))
-
-    builder.Connect(pol.GetOutputPort("q_SP_target"), ctl.GetInputPort("q_SP_target"))
-    builder.Connect(pol.GetOutputPort("wrench_target"), demux.get_input_port(0))
-    builder.Connect(demux.get_output_port(1), ctl.GetInputPort("fz_target"))
-    builder.Connect(pol.GetOutputPort("image_stamp_s"), ctl.GetInputPort("target_stamp_s"))
-    builder.Connect(station.GetOutputPort("iiwa.position_measured"),
-                    ctl.GetInputPort("position_measured"))
-    builder.Connect(station.GetOutputPort("iiwa.velocity_estimated"),
-                    ctl.GetInputPort("velocity_estimated"))
-    builder.Connect(station.GetOutputPort("ft.wrench_T"), ctl.GetInputPort("wrench_T"))
-    if pose is not None:
-        builder.Connect(pose, ctl.GetInputPort("probe_pose_S"))
-
-    builder.Connect(ctl.GetOutputPort("iiwa_position"), station.GetInputPort("iiwa.position"))
-    tau = _port(station, "iiwa.feedforward_torque", "in")
-    if tau is not None:
-        builder.Connect(ctl.GetOutputPort("iiwa_feedforward_torque"), tau)
-    triad = _port(station, "probe.commanded_pose_S", "in")
-    if triad is not None:
-        builder.Connect(ctl.GetOutputPort("commanded_pose_S"), triad)
+    try:
+        ctl, demux = AddScanController(builder, station, pol, controller=controller,
+                                       arm_plant=arm_plant, X_WS=X_WS, q_initial=q_initial,
+                                       q_SP_start=q_SP_start, prefix=prefix)
+    except ValueError as e:
+        raise ValueError(f"AddSkillScanController: {e}") from None
     return SkillScanSystems(enc, pol, ctl, demux, measured_w)
+
