@@ -14,17 +14,27 @@ Layout::
                  Learning never reads it (``DemoDataset.load(..., truth=False)`` is the default).
 
 ``DatasetWriter`` never leaves a half-written file at the target path: it writes to a temporary
-file beside it and renames it over the target only when everything was written and closed.
+file beside it and renames it over the target only when everything was written and closed. It
+holds an exclusive lock of the target (``fcntl.flock`` on a sidecar ``.NAME.lock``) from before it
+reads the existing file until after the rename, so concurrent appends are serialised instead of
+one silently losing the other's demonstration; a SIGTERM unwinds it like an exception (no
+temporary file stays).
 ``DemoDataset`` reads lazily and validates what it reads; every problem is a ``DatasetError`` whose
 message names the file, the demonstration, the field and the index.
 """
 
 from __future__ import annotations
 
+import fcntl
+import glob
 import hashlib
 import os
+import re
 import shutil
+import signal
 import tempfile
+import threading
+import time
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +42,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from drake_us.checks import MAX_RATE_HZ, check_range, check_wrench
 from drake_us.cohort import NUM_VOLUNTEERS
 
 FORMAT = "drake_us.demos"
@@ -103,8 +114,7 @@ class Demo:
         key = (self.volunteer, self.demo)
         _check_key(self.volunteer, self.demo, _where(path, None))
         check_arrays(self.images, self.quat, self.wrench, self.time, path=path, key=key)
-        if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
-            raise DatasetError(f"{_where(path, key, 'rate_hz')}: must be > 0, got {self.rate_hz}")
+        check_rate(self.rate_hz, _where(path, key, "rate_hz"))
         for name, arr in (self.truth or {}).items():
             a = np.asarray(arr)
             if a.ndim == 0 or a.shape[0] != len(self.time):
@@ -113,6 +123,12 @@ class Demo:
                     f"does not match T={len(self.time)}"
                 )
         return self
+
+
+def check_rate(rate_hz: object, where: str) -> float:
+    """A demonstration's nominal rate (Hz): finite, in (0, ``MAX_RATE_HZ``]."""
+    return check_range(rate_hz, where, 0.0, MAX_RATE_HZ, unit="Hz", lo_open=True,
+                       error=DatasetError)
 
 
 def _check_key(volunteer: object, demo: object, where: str) -> None:
@@ -165,6 +181,7 @@ def check_arrays(images: np.ndarray | None, quat: np.ndarray, wrench: np.ndarray
             raise DatasetError(
                 f"{_where(path, key, name, offset + i)}: non-finite value {arr[i]!r}"
             )
+    check_wrench(wrench, _where(path, key, "wrench"), index_offset=offset, error=DatasetError)
     norm_err = np.abs(np.linalg.norm(quat, axis=1) - 1.0)
     if (norm_err > QUAT_TOL).any():
         i = int(np.argmax(norm_err > QUAT_TOL))
@@ -185,6 +202,69 @@ def check_arrays(images: np.ndarray | None, quat: np.ndarray, wrench: np.ndarray
 # --------------------------------------------------------------------------- writing
 
 
+#: How long (s) a writer waits for another process's writer of the same file to finish.
+LOCK_TIMEOUT_S = 600.0
+# ``tempfile.mkstemp`` names: prefix, 8 characters of this alphabet, suffix.
+_TMP_CHARS = "[a-z0-9_]{8}"
+
+
+def lock_path(path: str | os.PathLike) -> Path:
+    """The sidecar lock file of a data-set path: ``dir/.NAME.lock`` (exists only while locked)."""
+    p = Path(path)
+    return p.with_name(f".{p.name}.lock")
+
+
+class _TargetLock:
+    """Exclusive ``fcntl.flock`` of ``lock_path(target)``, waiting up to ``timeout_s``.
+
+    The lock file is removed on release (before unlocking); a waiter that then obtains the lock
+    on the removed file notices that the path no longer names it and tries again, so two holders
+    can never coexist."""
+
+    def __init__(self, target: Path, timeout_s: float):
+        self.path = lock_path(target)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as e:
+                raise DatasetError(f"{target}: cannot create the lock file {self.path}: "
+                                   f"{e.strerror}") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                if time.monotonic() >= deadline:
+                    raise DatasetError(
+                        f"{target}: another process is writing this file (lock {self.path} held "
+                        f"for more than {timeout_s:g} s); try again when it has finished"
+                    ) from None
+                time.sleep(0.05)
+                continue
+            try:
+                st, now = os.fstat(fd), os.stat(self.path)
+                same = (st.st_dev, st.st_ino) == (now.st_dev, now.st_ino)
+            except FileNotFoundError:
+                same = False
+            if same:
+                self._fd: int | None = fd
+                return
+            os.close(fd)
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        try:
+            self.path.unlink(missing_ok=True)
+        finally:
+            os.close(self._fd)  # closing the descriptor releases the lock
+            self._fd = None
+
+
+def _raise_on_sigterm(signum, _frame) -> None:
+    raise SystemExit(128 + signum)
+
+
 class DatasetWriter:
     """Writes demonstrations to an HDF5 file atomically.
 
@@ -193,41 +273,91 @@ class DatasetWriter:
     atomic rename, when ``close()`` succeeds; on an exception inside ``with`` the temporary file is
     removed and the target is left exactly as it was.
 
+    The writer holds an exclusive lock of the target for its whole life: a second writer of the
+    same path (another process appending) waits for it, up to ``lock_timeout_s``, then fails
+    with a ``DatasetError``; so two appends both land in the file. Holding the lock, it removes
+    temporary files that dead writers of this target left (killed with SIGKILL). While it is open
+    in the main thread, SIGTERM (if not otherwise handled) raises ``SystemExit`` so the temporary
+    file is removed.
+
         with DatasetWriter("data/benchmark.h5") as w:
             w.add(demo)
     """
 
     def __init__(self, path: str | os.PathLike, mode: str = "w", overwrite: bool = False,
-                 attrs: Mapping[str, object] | None = None, compression_level: int = 4):
+                 attrs: Mapping[str, object] | None = None, compression_level: int = 4,
+                 lock_timeout_s: float = LOCK_TIMEOUT_S):
         import h5py
 
         self.path = Path(path)
         if mode not in ("w", "a"):
             raise ValueError(f"DatasetWriter mode must be 'w' or 'a', got {mode!r}")
-        if mode == "w" and self.path.exists() and not overwrite:
-            raise DatasetError(f"{self.path}: exists; pass overwrite=True to replace it")
-        if mode == "a" and self.path.exists():
-            DemoDataset(self.path).close()  # refuse to append to a broken file
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp",
-                                   dir=self.path.parent)
-        os.close(fd)
-        self._tmp = Path(tmp)
-        self._level = compression_level
+        if self.path.is_dir():
+            raise DatasetError(f"{self.path}: is a directory, not a data-set file")
         try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise DatasetError(f"{self.path}: cannot create the directory {self.path.parent}: "
+                               f"{e.strerror}") from None
+        if not os.access(self.path.parent, os.W_OK | os.X_OK):
+            raise DatasetError(f"{self.path}: the directory {self.path.parent} is not writable")
+        self._closed = True
+        self._sigterm_previous = None
+        self._lock = _TargetLock(self.path, lock_timeout_s)
+        try:
+            # Checked holding the lock: another writer may have changed the target meanwhile.
+            if mode == "w" and self.path.exists() and not overwrite:
+                raise DatasetError(f"{self.path}: exists; pass overwrite=True to replace it")
             if mode == "a" and self.path.exists():
-                shutil.copyfile(self.path, self._tmp)
-                self._h5 = h5py.File(self._tmp, "r+")
-            else:
-                self._h5 = h5py.File(self._tmp, "w")
-                self._h5.attrs["format"] = FORMAT
-                self._h5.attrs["version"] = VERSION
-            for k, v in (attrs or {}).items():
-                self._h5.attrs[k] = v
+                DemoDataset(self.path).close()  # refuse to append to a broken file
+            self._remove_dead_temporaries()
+            self._catch_sigterm()
+            try:
+                fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp",
+                                           dir=self.path.parent)
+            except OSError as e:
+                raise DatasetError(f"{self.path}: cannot write in {self.path.parent}: "
+                                   f"{e.strerror}") from None
+            os.close(fd)
+            self._tmp = Path(tmp)
+            self._level = compression_level
+            try:
+                if mode == "a" and self.path.exists():
+                    shutil.copyfile(self.path, self._tmp)
+                    self._h5 = h5py.File(self._tmp, "r+")
+                else:
+                    self._h5 = h5py.File(self._tmp, "w")
+                    self._h5.attrs["format"] = FORMAT
+                    self._h5.attrs["version"] = VERSION
+                for k, v in (attrs or {}).items():
+                    self._h5.attrs[k] = v
+            except BaseException:
+                self._tmp.unlink(missing_ok=True)
+                raise
         except BaseException:
-            self._tmp.unlink(missing_ok=True)
+            self._release()
             raise
         self._closed = False
+
+    def _remove_dead_temporaries(self) -> None:
+        pattern = re.compile(rf"\.{re.escape(self.path.name)}\.{_TMP_CHARS}\.tmp")
+        for p in self.path.parent.glob(f".{glob.escape(self.path.name)}.*.tmp"):
+            if pattern.fullmatch(p.name):
+                p.unlink(missing_ok=True)
+
+    def _catch_sigterm(self) -> None:
+        if threading.current_thread() is not threading.main_thread():
+            return
+        if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+            signal.signal(signal.SIGTERM, _raise_on_sigterm)
+            self._sigterm_previous = signal.SIG_DFL
+
+    def _release(self) -> None:
+        if self._sigterm_previous is not None:
+            if signal.getsignal(signal.SIGTERM) is _raise_on_sigterm:
+                signal.signal(signal.SIGTERM, self._sigterm_previous)
+            self._sigterm_previous = None
+        self._lock.release()
 
     def __enter__(self) -> DatasetWriter:
         return self
@@ -281,6 +411,7 @@ class DatasetWriter:
             raise
         finally:
             self._closed = True
+            self._release()
         return self.path
 
     def abort(self) -> None:
@@ -292,6 +423,7 @@ class DatasetWriter:
         finally:
             self._tmp.unlink(missing_ok=True)
             self._closed = True
+            self._release()
 
 
 def write_dataset(path: str | os.PathLike, demos: Iterable[Demo], overwrite: bool = False,
@@ -410,6 +542,7 @@ class DemoDataset:
         for attr in ("volunteer", "demo", "rate_hz", "source"):
             if attr not in obj.attrs:
                 raise DatasetError(f"{_where(self.path, key, attr)}: missing attribute")
+        check_rate(obj.attrs["rate_hz"], _where(self.path, key, "rate_hz"))
         if (int(obj.attrs["volunteer"]), int(obj.attrs["demo"])) != key:
             raise DatasetError(
                 f"{_where(self.path, key)}: attributes volunteer={obj.attrs['volunteer']} "
