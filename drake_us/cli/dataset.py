@@ -31,7 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     gen.add_argument("--duration", type=float, default=None,
                      help="fixed demonstration length in s (default: the protocol's 40-80 s)")
     gen.add_argument("--workers", type=int, default=None, help="processes (default: 2)")
-    gen.add_argument("--force", action="store_true", help="regenerate even if cached")
+    gen.add_argument("--force", action="store_true",
+                     help="regenerate even if cached, replacing an existing data set at --out "
+                          "(a file that is not a data set is never replaced)")
     gen.set_defaults(func=cmd_generate)
 
     plot = dsub.add_parser("plot", help="PNG of one demonstration: traces and sample frames")
@@ -143,14 +145,20 @@ def parse_ids(text: str) -> tuple[int, ...]:
         for part in text.split(","):
             if "-" in part:
                 a, b = (int(x) for x in part.split("-", 1))
+                if b < a:
+                    raise CliError(f"--volunteers {text!r}: range {part.strip()} is reversed "
+                                   f"(write {b}-{a})")
                 ids.extend(range(a, b + 1))
             else:
                 ids.append(int(part))
-        return tuple(check_volunteer_id(i, "--volunteers") for i in ids)
+        out = tuple(check_volunteer_id(i, "--volunteers") for i in ids)
     except ValueError as e:
         if isinstance(e, CohortError):
             raise CliError(str(e)) from None
         raise CliError(f"--volunteers {text!r}: expected ids like 1-24 or 1,5,13") from None
+    if len(set(out)) != len(out):
+        raise CliError(f"--volunteers {text!r}: names a volunteer twice")
+    return out
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
@@ -175,6 +183,19 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def check_figure_path(out, flag: str) -> None:
+    """A figure path matplotlib can write: a known extension, not a directory."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    ext = out.suffix.lower().lstrip(".")
+    if ext not in kinds:
+        raise CliError(f"{flag} {out}: unknown image type {out.suffix or '(no extension)'!r}; "
+                       f"use one of {', '.join('.' + k for k in sorted(kinds))}")
+    if out.is_dir():
+        raise CliError(f"{flag} {out}: is a directory")
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -186,12 +207,15 @@ def cmd_plot(args: argparse.Namespace) -> int:
                 key = tuple(int(x) for x in args.demo.split(","))
             except ValueError:
                 raise CliError(f"--demo {args.demo!r}: expected volunteer,demo") from None
-        else:
+        elif len(ds):
             key = ds.keys()[0]
+        else:
+            raise CliError(f"{args.file}: holds no demonstrations")
         if key not in ds:
             raise CliError(f"{args.file}: no demonstration {args.demo}")
         out = Path(args.out or Path(args.file).with_name(
             f"{Path(args.file).stem}_v{key[0]:02d}_d{key[1]}.png"))
+        check_figure_path(out, "--out")
         plot_demo(ds.load(key, truth=True), out)
     print(f"wrote {out}")
     return 0

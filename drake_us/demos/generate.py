@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_us.cohort import DEMOS_PER_VOLUNTEER, NUM_VOLUNTEERS, check_volunteer_id, volunteer
-from drake_us.demos.dataset import DatasetError, DatasetWriter, Demo, DemoDataset
+from drake_us.demos.dataset import FORMAT, DatasetError, DatasetWriter, Demo, DemoDataset
 from drake_us.demos.sonographer import SonographerConfig, SyntheticSonographer
 
 GENERATOR_VERSION = 1
@@ -127,17 +127,59 @@ def _results(config: GenerationConfig, workers: int) -> Iterator[list[Demo]]:
         yield from pool.imap(_worker, jobs)  # ordered: the file is the same for any worker count
 
 
+def _existing(out: Path) -> tuple[str, bool, bool]:
+    """(description, is a drake_us data-set file, written by this generator) of an existing
+    ``out``. A file whose root says ``format=drake_us.demos`` counts as a data set even if it is
+    otherwise broken; anything else (text, another program's HDF5, a truncated file) does not."""
+    import h5py
+
+    if out.is_dir():
+        return "a directory", False, False
+    try:
+        with h5py.File(out, "r") as f:
+            fmt = f.attrs.get("format")
+            fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+            generated = "generator_config" in f.attrs
+    except (OSError, ValueError):
+        return "not an HDF5 file", False, False
+    if fmt != FORMAT:
+        return f"an HDF5 file of another format ({fmt!r})", False, False
+    try:
+        with DemoDataset(out) as ds:
+            sources = sorted({str(ds.info(k)["source"]) for k in ds.keys()})
+            what = (f"a data set of {len(ds)} demonstrations (source: "
+                    f"{', '.join(sources) or '-'})")
+    except DatasetError:
+        what = "a damaged data set"
+    if generated:
+        what += " generated with another configuration"
+    return what, True, generated
+
+
 def generate_dataset(out: str | os.PathLike, config: GenerationConfig | None = None,
                      workers: int | None = None, force: bool = False,
-                     progress: bool | Callable[[int], None] = False) -> tuple[Path, bool]:
+                     progress: bool | Callable[[int], None] = False,
+                     replace_generated: bool = False) -> tuple[Path, bool]:
     """Writes the data set of ``config`` to ``out``; returns (path, generated).
 
     ``generated`` is False when ``out`` already held this configuration (nothing was done).
+    Any other existing file at ``out`` is kept: a data set (generated with another
+    configuration, or an imported recording) is replaced only with ``force`` (or, for a data
+    set this generator wrote, ``replace_generated``: a cache of one's own); a file that is not a
+    data set is never replaced. Both raise ``DatasetError`` naming the file and what it holds.
     """
     config = config or GenerationConfig()
     out = Path(out)
     if not force and is_cached(out, config):
         return out, False
+    if out.exists():
+        what, is_dataset, generated = _existing(out)
+        if not is_dataset:
+            raise DatasetError(f"{out}: exists and is {what}, not a demonstration data set; "
+                               "refusing to replace it (remove it or choose another output)")
+        if not (force or (replace_generated and generated)):
+            raise DatasetError(f"{out}: exists and holds {what}; --force (force=True) "
+                               "replaces it")
     workers = workers or min(2, os.cpu_count() or 1)
     bar = None
     if progress is True:

@@ -45,7 +45,9 @@ def make_quick_dataset(path: str | Path, workers: int | None = None,
 
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    return generate_dataset(p, quick_generation_config(), workers=workers, progress=progress)[0]
+    # The file is this function's cache: an older generation of it is replaced, anything else kept.
+    return generate_dataset(p, quick_generation_config(), workers=workers, progress=progress,
+                            replace_generated=True)[0]
 
 
 def machine_description() -> str:
