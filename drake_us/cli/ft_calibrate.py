@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_us.checks import GRAVITY_RANGE_MPS2, check_range, check_wrench
 from drake_us.cli import CliError
 
 COLUMNS = ("qw", "qx", "qy", "qz", "fx", "fy", "fz", "tx", "ty", "tz")
@@ -23,28 +24,33 @@ COLUMNS = ("qw", "qx", "qy", "qz", "fx", "fy", "fz", "tx", "ty", "tz")
 def read_pose_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """(q_WT (N, 4), raw_T (N, 6)) from the CSV; ``CliError`` naming file and row on bad input."""
     try:
-        f = path.open(newline="")
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise CliError(f"{path}: no such file") from None
-    with f:
-        lines = (row for row in f if row.strip() and not row.lstrip().startswith("#"))
-        reader = csv.DictReader(lines)
-        header = [h.strip() for h in (reader.fieldnames or [])]
-        missing = [c for c in COLUMNS if c not in header]
-        if missing:
-            raise CliError(
-                f"{path}: missing column(s) {', '.join(missing)}; need {','.join(COLUMNS)}"
-            )
-        reader.fieldnames = header
-        rows = []
-        for i, row in enumerate(reader, start=1):
-            try:
-                vals = [float(row[c]) for c in COLUMNS]
-            except (TypeError, ValueError):
-                raise CliError(f"{path}: data row {i}: non-numeric or missing value") from None
-            if not all(math.isfinite(v) for v in vals):
-                raise CliError(f"{path}: data row {i}: non-finite value")
-            rows.append(vals)
+    except UnicodeDecodeError as e:
+        raise CliError(f"{path}: not a text CSV file (byte {e.start} is not UTF-8)") from None
+    if "\0" in text:
+        raise CliError(f"{path}: not a text CSV file (contains NUL bytes)")
+    lines = (row for row in text.splitlines() if row.strip()
+             and not row.lstrip().startswith("#"))
+    reader = csv.DictReader(lines)
+    header = [h.strip() for h in (reader.fieldnames or [])]
+    missing = [c for c in COLUMNS if c not in header]
+    if missing:
+        raise CliError(
+            f"{path}: missing column(s) {', '.join(missing)}; need {','.join(COLUMNS)}"
+        )
+    reader.fieldnames = header
+    rows = []
+    for i, row in enumerate(reader, start=1):
+        try:
+            vals = [float(row[c]) for c in COLUMNS]
+        except (TypeError, ValueError):
+            raise CliError(f"{path}: data row {i}: non-numeric or missing value") from None
+        if not all(math.isfinite(v) for v in vals):
+            raise CliError(f"{path}: data row {i}: non-finite value")
+        check_wrench(vals[4:], f"{path}: data row {i}", error=CliError)
+        rows.append(vals)
     if not rows:
         raise CliError(f"{path}: no data rows")
     a = np.array(rows)
@@ -54,6 +60,11 @@ def read_pose_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
 def run(args: argparse.Namespace) -> int:
     from drake_us.hardware.gravity import CalibrationError, fit_calibration
 
+    check_range(args.gravity, "--gravity", *GRAVITY_RANGE_MPS2, unit="m/s^2", error=CliError)
+    check_range(args.min_spread, "--min-spread", 0.0, 1.0, lo_open=True, error=CliError)
+    out = Path(args.output)
+    if out.is_dir():
+        raise CliError(f"-o {out}: is a directory")
     q, w = read_pose_csv(Path(args.poses))
     try:
         cal = fit_calibration(
@@ -61,8 +72,7 @@ def run(args: argparse.Namespace) -> int:
         )
     except CalibrationError as e:
         raise CliError(str(e)) from None
-    out = Path(args.output)
-    if not out.parent.exists():
+    if not out.parent.is_dir():
         raise CliError(f"{out}: directory {out.parent} does not exist")
     cal.save(out)
     fit = cal.fit
@@ -86,9 +96,12 @@ def register(subparsers) -> None:
     )
     p.add_argument("poses", help="CSV with columns " + ",".join(COLUMNS))
     p.add_argument("-o", "--output", required=True, help="calibration JSON to write")
-    p.add_argument("--gravity", type=float, default=9.80665, help="m/s^2 (default 9.80665)")
+    p.add_argument("--gravity", type=float, default=9.80665,
+                   help=f"m/s^2, {GRAVITY_RANGE_MPS2[0]}..{GRAVITY_RANGE_MPS2[1]} "
+                        "(default 9.80665)")
     p.add_argument(
         "--min-spread", type=float, default=0.1,
-        help="least gravity-direction spread accepted (default 0.1, about +-10 deg tilts)",
+        help="least gravity-direction spread accepted, in (0, 1] (default 0.1, about +-10 deg "
+             "tilts); an ill-conditioned fit is refused whatever it is",
     )
     p.set_defaults(func=run)

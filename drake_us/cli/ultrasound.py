@@ -11,6 +11,12 @@ import argparse
 import math
 from pathlib import Path
 
+from drake_us.checks import (
+    MAX_PROBE_FORCE_N,
+    MAX_SKIN_OFFSET_M,
+    MAX_TILT_DEG,
+    check_range,
+)
 from drake_us.cli import CliError
 
 
@@ -25,14 +31,18 @@ def register(subparsers) -> None:
     sheets.set_defaults(func=_sheets)
     render = sub.add_parser("render", help="render one frame to a PNG")
     render.add_argument("--volunteer", type=int, required=True)
-    render.add_argument("--force", type=float, default=8.0, help="contact force, N")
+    render.add_argument("--force", type=float, default=8.0,
+                        help=f"contact force, N (0..{MAX_PROBE_FORCE_N:g})")
     render.add_argument("--tilt-deg", type=float, default=0.0,
-                        help="in-plane tilt about the probe's elevation axis, degrees")
+                        help="in-plane tilt about the probe's elevation axis, degrees "
+                             f"(±{MAX_TILT_DEG:g})")
     render.add_argument("--rock-deg", type=float, default=0.0,
-                        help="out-of-plane tilt about the array axis, degrees")
-    render.add_argument("--x-mm", type=float, default=0.0, help="cranial offset on the skin")
+                        help=f"out-of-plane tilt about the array axis, degrees (±{MAX_TILT_DEG:g})")
+    render.add_argument("--x-mm", type=float, default=0.0,
+                        help=f"cranial offset on the skin, mm (±{MAX_SKIN_OFFSET_M * 1e3:g})")
     render.add_argument("--depth-cm", type=float, default=16.0, help="imaging depth")
-    render.add_argument("--out", required=True, type=Path, help="output PNG")
+    render.add_argument("--out", required=True, type=Path,
+                        help="output image (.png; any type OpenCV writes)")
     render.set_defaults(func=_render)
     parser.set_defaults(func=lambda args: parser.print_help() or 2)
 
@@ -82,14 +92,23 @@ def _render(args: argparse.Namespace) -> int:
     from drake_us.ultrasound import UltrasoundSimulator, kidney_fraction
 
     vid = _volunteer(args.volunteer)
-    if not math.isfinite(args.force):
-        raise CliError("--force must be finite")
+    force = check_range(args.force, "--force", 0.0, MAX_PROBE_FORCE_N, unit="N", error=CliError)
+    for flag, v in (("--tilt-deg", args.tilt_deg), ("--rock-deg", args.rock_deg)):
+        check_range(v, flag, -MAX_TILT_DEG, MAX_TILT_DEG, unit="deg", error=CliError)
+    lim_mm = MAX_SKIN_OFFSET_M * 1e3
+    check_range(args.x_mm, "--x-mm", -lim_mm, lim_mm, unit="mm", error=CliError)
+    out: Path = args.out
+    if out.is_dir():
+        raise CliError(f"--out {out}: is a directory")
+    if not cv2.haveImageWriter(str(out)):
+        raise CliError(f"--out {out}: no image writer for {out.suffix or '(no extension)'!r}; "
+                       "use .png")
     sim = UltrasoundSimulator(make_patient(vid), _probe(args.depth_cm))
     q = quat_multiply(quat_from_axis_angle([0, 1, 0], math.radians(args.tilt_deg)),
                       quat_from_axis_angle([1, 0, 0], math.radians(args.rock_deg)))
-    img, lab = sim.render(q, np.array([args.x_mm / 1000.0, 0.0, 0.0]), args.force)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(args.out), img):
-        raise CliError(f"could not write {args.out}")
-    print(f"{args.out}: kidney fraction {kidney_fraction(lab):.3f}")
+    img, lab = sim.render(q, np.array([args.x_mm / 1000.0, 0.0, 0.0]), force)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), img):
+        raise CliError(f"--out {out}: could not be written")
+    print(f"{out}: kidney fraction {kidney_fraction(lab):.3f}")
     return 0

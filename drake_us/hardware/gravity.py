@@ -33,6 +33,17 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from drake_us.checks import (
+    GRAVITY_RANGE_MPS2,
+    MAX_CALIBRATION_CONDITION,
+    MAX_CALIBRATION_RESIDUAL_FORCE_N,
+    MAX_CALIBRATION_RESIDUAL_TORQUE_NM,
+    MAX_COM_DISTANCE_M,
+    MAX_PROBE_MASS_KG,
+    check_range,
+    check_wrench,
+)
+
 FloatArray = NDArray[np.float64]
 
 STANDARD_GRAVITY = 9.80665
@@ -97,12 +108,15 @@ class FtCalibration:
         c = np.asarray(self.com_T, dtype=np.float64)
         if b.shape != (6,) or not np.all(np.isfinite(b)):
             raise CalibrationError(f"FtCalibration.bias: expected 6 finite numbers, got {b.shape}")
+        check_wrench(b, "FtCalibration.bias", error=CalibrationError)
         if c.shape != (3,) or not np.all(np.isfinite(c)):
             raise CalibrationError(f"FtCalibration.com_T: expected 3 finite numbers, got {c.shape}")
-        if not (math.isfinite(self.mass_kg) and self.mass_kg >= 0):
-            raise CalibrationError(f"FtCalibration.mass_kg: must be >= 0, got {self.mass_kg}")
-        if not (math.isfinite(self.gravity) and 0 < self.gravity < 30):
-            raise CalibrationError(f"FtCalibration.gravity: implausible {self.gravity} m/s^2")
+        check_range(float(np.linalg.norm(c)), "FtCalibration.com_T distance from the sensor",
+                    0.0, MAX_COM_DISTANCE_M, unit="m", error=CalibrationError)
+        check_range(self.mass_kg, "FtCalibration.mass_kg", 0.0, MAX_PROBE_MASS_KG, unit="kg",
+                    error=CalibrationError)
+        check_range(self.gravity, "FtCalibration.gravity", *GRAVITY_RANGE_MPS2, unit="m/s^2",
+                    error=CalibrationError)
         object.__setattr__(self, "bias", tuple(float(x) for x in b))
         object.__setattr__(self, "com_T", tuple(float(x) for x in c))
         object.__setattr__(self, "mass_kg", float(self.mass_kg))
@@ -145,13 +159,17 @@ class FtCalibration:
         for key in ("bias", "mass_kg", "com_T_m"):
             if key not in d:
                 raise CalibrationError(f"{where}: missing {key!r}")
+        fit = d.get("fit", {})
+        if not isinstance(fit, dict):
+            raise CalibrationError(f"{where}: 'fit' must be a JSON object")
+        check_fit_quality(fit, where)
         try:
             return cls(
                 bias=tuple(float(x) for x in d["bias"]),
                 mass_kg=float(d["mass_kg"]),
                 com_T=tuple(float(x) for x in d["com_T_m"]),  # type: ignore[arg-type]
                 gravity=float(d.get("gravity_mps2", STANDARD_GRAVITY)),
-                fit=dict(d.get("fit", {})),
+                fit=dict(fit),
             )
         except CalibrationError as e:
             raise CalibrationError(f"{where}: {e}") from None
@@ -160,9 +178,13 @@ class FtCalibration:
 
     def save(self, path: str | Path) -> None:
         p = Path(path)
-        tmp = p.with_name(p.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
-        tmp.replace(p)
+        tmp = p.with_name(f".{p.name}.tmp")
+        try:
+            tmp.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+            tmp.replace(p)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
 
     @classmethod
     def load(cls, path: str | Path) -> FtCalibration:
@@ -173,7 +195,27 @@ class FtCalibration:
             raise CalibrationError(f"{p}: no such calibration file") from None
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise CalibrationError(f"{p}: not valid JSON ({e})") from None
+        except OSError as e:
+            raise CalibrationError(f"{p}: cannot be read: {e.strerror}") from None
         return cls.from_dict(d, where=str(p))
+
+
+_FIT_LIMITS = {
+    "residual_rms_force_N": (MAX_CALIBRATION_RESIDUAL_FORCE_N, "N"),
+    "residual_rms_torque_Nm": (MAX_CALIBRATION_RESIDUAL_TORQUE_NM, "N m"),
+    "condition_number": (MAX_CALIBRATION_CONDITION, ""),
+}
+
+
+def check_fit_quality(fit: dict, where: str) -> None:
+    """The fit diagnostics present in ``fit`` are finite and within the accepted ranges (residual
+    RMS, condition number); raises ``CalibrationError``. A calibration whose poses did not
+    determine it (collinear gravity directions: condition number inf) or whose samples were
+    garbage (residual inf) is refused wherever it is read."""
+    for key, (hi, unit) in _FIT_LIMITS.items():
+        if key in fit:
+            v = fit[key]
+            check_range(v, f"{where}: fit.{key}", 0.0, hi, unit=unit, error=CalibrationError)
 
 
 def _skew(v: FloatArray) -> FloatArray:
@@ -217,12 +259,16 @@ def fit_calibration(
     Args:
       q_WT: (N, 4) sensor orientations in W (w, x, y, z); several readings per pose are fine.
       raw_T: (N, 6) raw readings in T (N, N·m), already mapped by the sensor mounting.
+      gravity: m/s², within ``drake_us.checks.GRAVITY_RANGE_MPS2`` (the Earth's surface).
       min_spread: the least accepted spread of the gravity direction in T along its two main axes
-        (``pose_spread``; 0.1 ≈ tilting the probe about ±10° about two different axes). Tilts of
-        30–60° in several directions give a well-conditioned fit.
+        (``pose_spread``; 0.1 ≈ tilting the probe about ±10° about two different axes), in (0, 1].
+        Tilts of 30–60° in several directions give a well-conditioned fit. Whatever it is, the
+        fit is also refused when its condition number exceeds
+        ``drake_us.checks.MAX_CALIBRATION_CONDITION``.
     Raises:
-      CalibrationError: shapes, non-finite values, fewer than 3 samples, poses not diverse enough,
-        or a fitted mass that is not positive (usually the mounting sign is wrong).
+      CalibrationError: shapes, non-finite values or readings beyond the sensor's range, fewer
+        than 3 samples, poses not diverse enough, an ill-conditioned fit, a fitted mass that is not
+        positive (usually the mounting sign is wrong) or not plausible, a residual too large.
     """
     q = np.asarray(q_WT, dtype=np.float64)
     w = np.asarray(raw_T, dtype=np.float64)
@@ -230,9 +276,12 @@ def fit_calibration(
         raise CalibrationError(f"{where}: orientations must be (N, 4) quaternions, got {q.shape}")
     if w.shape != (q.shape[0], 6):
         raise CalibrationError(f"{where}: wrenches must be ({q.shape[0]}, 6), got {w.shape}")
+    check_range(gravity, "gravity", *GRAVITY_RANGE_MPS2, unit="m/s^2", error=CalibrationError)
+    check_range(min_spread, "min_spread", 0.0, 1.0, lo_open=True, error=CalibrationError)
     bad = ~(np.all(np.isfinite(q), axis=1) & np.all(np.isfinite(w), axis=1))
     if bad.any():
         raise CalibrationError(f"{where}: non-finite values in sample(s) {np.flatnonzero(bad)[:5]}")
+    check_wrench(w, f"{where}: sample", error=CalibrationError)
     norms = np.linalg.norm(q, axis=1)
     if np.any(np.abs(norms - 1) > 0.05):
         i = int(np.argmax(np.abs(norms - 1)))
@@ -256,16 +305,29 @@ def fit_calibration(
         )
     res = (b - A @ x).reshape(-1, 6)
     sv = np.linalg.svd(A, compute_uv=False)
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+    if not cond <= MAX_CALIBRATION_CONDITION:
+        raise CalibrationError(
+            f"{where}: the poses do not determine the calibration (condition number {cond:.3g} "
+            f"> {MAX_CALIBRATION_CONDITION:g}): tilt the probe by 30-60 degrees about at least "
+            "two different axes"
+        )
+    check_range(mass, f"{where}: fitted mass", 0.0, MAX_PROBE_MASS_KG, lo_open=True, unit="kg",
+                error=CalibrationError)
     fit = {
         "n_samples": int(q.shape[0]),
         "residual_rms_force_N": float(np.sqrt(np.mean(res[:, :3] ** 2))),
         "residual_rms_torque_Nm": float(np.sqrt(np.mean(res[:, 3:] ** 2))),
         "pose_spread": [s1, s2],
-        "condition_number": float(sv[0] / sv[-1]),
+        "condition_number": cond,
     }
-    return FtCalibration(
-        bias=tuple(x[:6]), mass_kg=mass, com_T=tuple(x[7:] / mass), gravity=gravity, fit=fit
-    )
+    check_fit_quality(fit, where)
+    try:
+        return FtCalibration(
+            bias=tuple(x[:6]), mass_kg=mass, com_T=tuple(x[7:] / mass), gravity=gravity, fit=fit
+        )
+    except CalibrationError as e:
+        raise CalibrationError(f"{where}: the fit is not plausible: {e}") from None
 
 
 def calibration_poses(tilt_deg: float = 45.0) -> FloatArray:
