@@ -21,7 +21,15 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_us.demos.dataset import IMAGE_SHAPE, DatasetWriter, Demo
+from drake_us.checks import MAX_RATE_HZ, WRENCH_LIMITS, check_range, check_wrench
+from drake_us.demos.dataset import (
+    IMAGE_SHAPE,
+    DatasetError,
+    DatasetWriter,
+    Demo,
+    DemoDataset,
+    group_name,
+)
 
 LOG_FIELDS = ("mark", "time", "qw", "qx", "qy", "qz", "Fx", "Fy", "Fz", "Tx", "Ty", "Tz")
 #: An IMU quaternion whose norm is off by more than this is rejected, not renormalised.
@@ -82,6 +90,9 @@ def parse_log(path: str | os.PathLike) -> RecordingLog:
         i = back[0] + 1
         raise RecordingError(f"{path}:{ln[i]}: time {t[i]} does not increase "
                            f"(previous sample, line {ln[i - 1]}: {t[i - 1]})")
+    over = np.nonzero(np.any(np.abs(a[:, 6:12]) > np.asarray(WRENCH_LIMITS), axis=1))[0]
+    if over.size:  # a wrench beyond any F/T sensor's range: corrupt or in the wrong units
+        check_wrench(a[over[0], 6:12], f"{path}:{ln[over[0]]}: wrench", error=RecordingError)
     q = a[:, 2:6]
     norm = np.linalg.norm(q, axis=1)
     bad = np.nonzero(np.abs(norm - 1.0) > QUAT_NORM_TOL)[0]
@@ -181,8 +192,19 @@ def import_recording(video: str | os.PathLike, log: str | os.PathLike,
     """Builds one demonstration from a video and a log and appends it to ``out`` atomically.
 
     Everything is read and checked before the output file is touched; on any error the output
-    file is left exactly as it was.
+    file is left exactly as it was. Concurrent imports into one file are serialised by the
+    writer's lock (each waits for the one before), so every demonstration lands in it.
     """
+    check_range(offset_s, "--offset", 0.0, unit="s", error=RecordingError)
+    check_range(rate_hz, "--rate", 0.0, MAX_RATE_HZ, lo_open=True, unit="Hz", error=RecordingError)
+    out_path = Path(out)
+    if out_path.is_dir():
+        raise DatasetError(f"{out_path}: is a directory, not a data-set file")
+    if out_path.exists():  # fail before decoding the video, not after
+        with DemoDataset(out_path) as ds:
+            if (volunteer, demo) in ds:
+                raise DatasetError(f"{out_path}, demo {group_name(volunteer, demo)}: already in "
+                                   "the file")
     rec = parse_log(log)
     images = read_synchronised_frames(video, rec.time, crop, offset_s, progress=progress)
     d = Demo(volunteer=volunteer, demo=demo, images=images, quat=rec.quat, wrench=rec.wrench,
