@@ -47,6 +47,8 @@ MAX_RATE_HZ = 100_000.0
 MIN_TIME_STEP_S = 1e-4
 #: Longest scan phase (s) of one closed-loop run (an hour; the protocol's demos last 40-80 s).
 MAX_SCAN_DURATION_S = 3600.0
+#: Largest simulator target realtime rate of a run (0 means as fast as possible).
+MAX_REALTIME_RATE = 1000.0
 #: Gravity magnitude (m/s²) at the Earth's surface: 9.78 (equator) to 9.83 (poles).
 GRAVITY_RANGE_MPS2 = (9.7, 9.9)
 #: Probe (with holder) mass below the F/T sensor (kg).
@@ -103,7 +105,8 @@ def check_range(
         raise error(f"{where} must be a number {want}, got {value!r}")
     v = float(value)
     if math.isnan(v) or (math.isinf(v) and not (allow_inf and v > 0 and math.isinf(hi))):
-        raise error(f"{where} must be a finite number {want}, got {_fmt(v)}")
+        kind = "a number" if allow_inf and math.isinf(hi) else "a finite number"
+        raise error(f"{where} must be {kind} {want}, got {_fmt(v)}")
     ok_lo = v > lo if lo_open else v >= lo
     ok_hi = v < hi if hi_open else v <= hi
     if not (ok_lo and ok_hi):

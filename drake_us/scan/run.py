@@ -81,24 +81,45 @@ class ScanResult:
 
 
 def _check_options(o: ScanOptions) -> None:
+    """Every option and input file, before anything is built, simulated or written."""
+    from drake_us.checks import MAX_REALTIME_RATE, MAX_SCAN_DURATION_S, check_range
     from drake_us.cohort import CohortError, check_volunteer_id
+    from drake_us.demos.dataset import DatasetError
 
     try:
         check_volunteer_id(o.volunteer, "--volunteer")
     except CohortError as e:
         raise ScanError(str(e)) from None
-    if not (isinstance(o.duration_s, (int, float)) and math.isfinite(o.duration_s)
-            and o.duration_s > 0):
-        raise ScanError(f"--duration must be a positive number of seconds, got {o.duration_s}")
-    if not (math.isfinite(o.align_s) and o.align_s > 0):
-        raise ScanError(f"--align must be a positive number of seconds, got {o.align_s}")
+    check_range(o.duration_s, "--duration", 0.0, MAX_SCAN_DURATION_S, unit="s", lo_open=True,
+                error=ScanError)
+    check_range(o.align_s, "--align", 0.0, 60.0, unit="s", lo_open=True, error=ScanError)
+    check_range(o.realtime_rate, "--realtime-rate", 0.0, MAX_REALTIME_RATE, error=ScanError)
+    if isinstance(o.torch_threads, bool) or not isinstance(o.torch_threads, int) \
+            or o.torch_threads < 1:
+        raise ScanError(f"torch_threads must be an integer >= 1, got {o.torch_threads!r}")
     model = Path(o.model_dir)
     if not model.is_dir():
         hint = " (the shipped default model is made by `drake-us train`; pass --model DIR)" \
             if model == DEFAULT_MODEL else ""
         raise ScanError(f"--model {model}: no such model directory{hint}")
-    if o.demos_data is not None and not Path(o.demos_data).is_file():
+    out = Path(o.out_dir)
+    if out.exists() and not out.is_dir():
+        raise ScanError(f"--out {out}: exists and is not a directory")
+    existing = next((p for p in (out, *out.parents) if p.exists()), None)
+    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
+        raise ScanError(f"--out {out}: {existing} is not writable")
+    demos = Path(o.demos_data) if o.demos_data is not None else (
+        DEFAULT_DEMOS if DEFAULT_DEMOS.is_file() else None)
+    if o.demos_data is not None and not demos.is_file():
         raise ScanError(f"--demos-data {o.demos_data}: no such file")
+    if demos is not None:
+        # Read (and value-check) the volunteer's demonstrations now: a corrupt file must fail
+        # before the simulation, not after it.
+        try:
+            demo_w(demos, int(o.volunteer))
+        except DatasetError as e:
+            flag = "--demos-data" if o.demos_data is not None else "--demos-data (default)"
+            raise ScanError(f"{flag}: {e}") from None
 
 
 def _load_scenario(o: ScanOptions):
@@ -272,7 +293,7 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
 
         files["meshcat"] = save_recording(meshcat, scenario.meshcat.html_path)
 
-    from drake_us.scan.metrics import distribution_distance, scan_metrics
+    from drake_us.scan.metrics import scan_metrics
     from drake_us.scan.outputs import plot_tracking, write_metrics, write_timeseries
     from drake_us.scan.recording import logs_to_arrays
     from drake_us.systems.controller import DIAGNOSTICS
@@ -313,36 +334,74 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
 
     demos_path = Path(options.demos_data) if options.demos_data else (
         DEFAULT_DEMOS if DEFAULT_DEMOS.is_file() else None)
-    m["distribution_distance"] = None
+    m["distribution_distance"] = _distance_to_demos(demos_path, options.volunteer, control,
+                                                    parts, notes)
+    m["notes"] = notes
+
+    # The run is finished: every output is written even if one of them fails, and the first
+    # failure is raised only after the others are on disk.
+    failures: list[BaseException] = []
+
+    def attempt(name: str, write):
+        try:
+            files[name] = write()
+        except Exception as e:  # noqa: BLE001 - keep writing the other outputs
+            failures.append(e)
+            notes.append(f"{name} not written: {type(e).__name__}: {' '.join(str(e).split())}")
+
+    attempt("events", lambda: _write_text(out_dir / "events.json",
+                                          json.dumps(events, indent=2) + "\n"))
+    attempt("timeseries", lambda: write_timeseries(
+        out_dir / "timeseries.h5", control, frames,
+        {"volunteer": int(options.volunteer), "model": str(options.model_dir),
+         "scenario": _dump(scenario), "metrics": m}, DIAGNOSTICS))
+
+    def plots():
+        files["force_plot"], po = plot_tracking(out_dir, control, sup.force_limit)
+        return po
+
+    attempt("orientation_plot", plots)
+    attempt("metrics", lambda: write_metrics(out_dir / "metrics.json", m))
+    if failures:
+        raise failures[0]
+    return ScanResult(metrics=m, out_dir=out_dir, files=files, events=events, notes=notes)
+
+
+def _write_text(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def _distance_to_demos(demos_path: Path | None, volunteer: int, control: dict, parts: dict,
+                       notes: list[str]) -> dict | None:
+    """The (q, f) distribution distance of the scan phase to the volunteer's demonstrations, or
+    None with a note saying why not. Never raises: a finished run's outputs come first."""
+    from drake_us.scan.metrics import distribution_distance
+
     if demos_path is None:
         notes.append("distribution distance skipped: no demonstrations (data/benchmark.h5 "
                      "absent; pass --demos-data FILE)")
-    else:
-        demos = demo_w(demos_path, options.volunteer)
+        return None
+    try:
+        demos = demo_w(demos_path, volunteer)
         scan = np.asarray(control["phase"]).round() == 2
         step = max(1, int(round(parts["systems"].encoder.period_s
                                 / parts["config"].controller.period_s)))
         w_loop = np.concatenate([control["quat"], control["wrench"]], axis=1)[scan][::step]
         if not demos:
             notes.append(f"distribution distance skipped: {demos_path} has no demonstrations "
-                         f"of volunteer {options.volunteer}")
-        elif len(w_loop) < 2:
+                         f"of volunteer {volunteer}")
+            return None
+        if len(w_loop) < 2:
             notes.append("distribution distance skipped: the scan phase has < 2 frames")
-        else:
-            m["distribution_distance"] = distribution_distance(w_loop, demos)
-            m["distribution_distance"]["demos_file"] = str(demos_path)
-    m["notes"] = notes
-
-    files["timeseries"] = write_timeseries(
-        out_dir / "timeseries.h5", control, frames,
-        {"volunteer": int(options.volunteer), "model": str(options.model_dir),
-         "scenario": _dump(scenario), "metrics": m}, DIAGNOSTICS)
-    pf, po = plot_tracking(out_dir, control, sup.force_limit)
-    files["force_plot"], files["orientation_plot"] = pf, po
-    (out_dir / "events.json").write_text(json.dumps(events, indent=2) + "\n")
-    files["events"] = out_dir / "events.json"
-    files["metrics"] = write_metrics(out_dir / "metrics.json", m)
-    return ScanResult(metrics=m, out_dir=out_dir, files=files, events=events, notes=notes)
+            return None
+        dd = distribution_distance(w_loop, demos)
+    except Exception as e:  # noqa: BLE001 - an optional metric must not lose the run
+        notes.append(f"distribution distance failed: {type(e).__name__}: "
+                     f"{' '.join(str(e).split())}")
+        return None
+    dd["demos_file"] = str(demos_path)
+    return dd
 
 
 def _dump(scenario) -> str:
@@ -432,15 +491,21 @@ def _run_args(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None, prog: str = "run_scan.py") -> int:
-    """Command line; bad arguments print one line and return 2."""
+    """Command line; bad arguments and inputs print one line and return 2
+    (``drake_us.checks.user_error_message``, as ``drake-us``)."""
     parser = argparse.ArgumentParser(prog=prog, description="Closed-loop robotic ultrasound "
                                      "scan of one simulated volunteer with a learned skill.")
     add_arguments(parser)
     args = parser.parse_args(argv)
     try:
         return _run_args(args)
-    except ScanError as e:
-        print(f"{prog}: error: {' '.join(str(e).split())}", file=sys.stderr)
+    except Exception as e:
+        from drake_us.checks import user_error_message
+
+        msg = user_error_message(e)  # the project's, OS and decode errors: one line
+        if msg is None:
+            raise
+        print(f"{prog}: error: {msg}", file=sys.stderr)
         return 2
 
 

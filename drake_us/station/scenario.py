@@ -24,8 +24,21 @@ from pydrake.lcm import DrakeLcmParams
 from pydrake.manipulation import IiwaDriver
 from pydrake.multibody.plant import MultibodyPlantConfig
 
+from drake_us.checks import (
+    MAX_RATE_HZ,
+    MAX_SCAN_DURATION_S,
+    MIN_TIME_STEP_S,
+    check_range,
+)
 from drake_us.cohort import CohortError, check_volunteer_id
-from drake_us.hardware.config import HardwareConfig, HardwareConfigError, validate_hardware_config
+from drake_us.hardware.config import (
+    HardwareConfig,
+    HardwareConfigError,
+    load_calibration,
+    validate_hardware_config,
+)
+from drake_us.hardware.gravity import CalibrationError
+from drake_us.hardware.network import lcm_url_ttl
 
 #: The repository's scenario folder (``systems/`` at the top level).
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "systems"
@@ -152,6 +165,10 @@ class Scenario:
     hardware: typing.Optional[HardwareConfig] = None  # noqa: UP045 - read by pydrake's loader
 
 
+#: The arm's control modes of Drake's iiwa driver (``pydrake.manipulation.ParseIiwaControlMode``).
+IIWA_CONTROL_MODES = ("position_only", "position_and_torque", "torque_only")
+
+
 def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
     """Checks ranges; raises ScenarioError naming ``where`` and the key. Returns ``s``."""
 
@@ -171,12 +188,26 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
             raise bad(key, f"must be a non-negative finite number, got {v!r}")
 
-    positive("simulation_duration_s", s.simulation_duration_s)
+    def in_range(key: str, v: float, lo: float, hi: float, unit: str = "", **kw) -> float:
+        return check_range(v, f"{where}: {key}", lo, hi, unit=unit, error=ScenarioError, **kw)
+
+    in_range("simulation_duration_s", s.simulation_duration_s, 0.0, MAX_SCAN_DURATION_S * 2,
+             "s", lo_open=True)
     positive("plant_config.time_step", s.plant_config.time_step)
+    if s.plant_config.time_step < MIN_TIME_STEP_S:
+        raise bad("plant_config.time_step",
+                  f"{s.plant_config.time_step:g} s is below the {MIN_TIME_STEP_S:g} s minimum "
+                  "(a simulated second would take hours)")
     if s.plant_config.time_step > 0.02:
         raise bad("plant_config.time_step", "above 0.02 s the arm's position loop is unstable")
     if s.plant_config.contact_model not in ("hydroelastic", "hydroelastic_with_fallback"):
         raise bad("plant_config.contact_model", "the probe/patient contact must be hydroelastic")
+    if s.iiwa_driver.control_mode not in IIWA_CONTROL_MODES:
+        raise bad("iiwa_driver.control_mode",
+                  f"{s.iiwa_driver.control_mode!r} is not one of {', '.join(IIWA_CONTROL_MODES)}")
+    if s.iiwa_driver.lcm_bus not in s.lcm_buses:
+        raise bad("iiwa_driver.lcm_bus",
+                  f"no LCM bus {s.iiwa_driver.lcm_bus!r} in lcm_buses ({', '.join(s.lcm_buses)})")
     positive("patient.torso_length_m", s.patient.torso_length_m)
     positive("patient.resolution_hint_m", s.patient.resolution_hint_m)
     if s.patient.resolution_hint_m > 0.05:
@@ -191,8 +222,8 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
     positive("patient.breathing.stiffness_n_per_m", b.stiffness_n_per_m)
     nonneg("patient.breathing.damping_n_s_per_m", b.damping_n_s_per_m)
     positive("patient.breathing.torso_mass_kg", b.torso_mass_kg)
-    positive("probe.image_rate_hz", s.probe.image_rate_hz)
-    positive("ft_sensor.rate_hz", s.ft_sensor.rate_hz)
+    in_range("probe.image_rate_hz", s.probe.image_rate_hz, 0.0, MAX_RATE_HZ, "Hz", lo_open=True)
+    in_range("ft_sensor.rate_hz", s.ft_sensor.rate_hz, 0.0, MAX_RATE_HZ, "Hz", lo_open=True)
     for key in ("resolution", "noise_std", "bias_drift_std"):
         vec = getattr(s.ft_sensor, key)
         if len(vec) != 6:
@@ -207,7 +238,43 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
             validate_hardware_config(s.hardware, where="hardware")
         except HardwareConfigError as e:
             raise ScenarioError(f"{where}: {e}") from None
+        _check_hardware_buses(s, where)
+        _check_calibration_file(s, where)
     return s
+
+
+def _check_hardware_buses(s: Scenario, where: str) -> None:
+    """The LCM buses the hardware uses exist and stay on this host: a ``udpm://`` URL with
+    ``ttl`` > 0 sends the arm's traffic to the network, refused unless ``hardware.lcm_scope``
+    is "network" (the route of the group is checked when the station starts)."""
+
+    used = {s.iiwa_driver.lcm_bus}
+    if s.hardware.ft.protocol == "lcm":
+        used.add(s.hardware.ft.lcm.lcm_bus)
+    for name in sorted(used):
+        params = s.lcm_buses.get(name)
+        if params is None:
+            raise ScenarioError(f"{where}: lcm_buses: no bus {name!r} (used by the hardware)")
+        try:
+            ttl = lcm_url_ttl(params.lcm_url)
+        except ValueError as e:
+            raise ScenarioError(f"{where}: lcm_buses.{name}.lcm_url: {e}") from None
+        if ttl and s.hardware.lcm_scope != "network":
+            raise ScenarioError(
+                f"{where}: lcm_buses.{name}.lcm_url: ttl={ttl} sends the arm's LCM traffic off "
+                "this host; use ttl=0 (or hardware.lcm_scope: network, docs/hardware.md)"
+            )
+
+
+def _check_calibration_file(s: Scenario, where: str) -> None:
+    """``hardware.ft.calibration_path`` (relative to the repository root, as the station reads
+    it) names a readable, valid calibration: checked before anything is built or written."""
+    if not s.hardware.ft.calibration_path:
+        return
+    try:
+        load_calibration(s.hardware.ft, SCENARIO_DIR.parent)
+    except CalibrationError as e:
+        raise ScenarioError(f"{where}: hardware.ft.calibration_path: {e}") from None
 
 
 def load_scenario(
@@ -237,10 +304,62 @@ def load_scenario(
 
 
 def _load(*, defaults: Scenario, where: str, **kw) -> Scenario:
+    # The typed loader asserts (a bare ``AssertionError: [1, 2]``) or fails deep inside when a
+    # section is given a scalar or a list: check the shape first, naming the key.
+    try:
+        if "filename" in kw:
+            with open(kw["filename"], encoding="utf-8") as f:
+                tree = yaml.safe_load(f)
+        else:
+            tree = yaml.safe_load(kw["data"])
+    except OSError as e:
+        raise ScenarioError(f"{where}: cannot be read: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        raise ScenarioError(f"{where}: not UTF-8 text (byte {e.start})") from None
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{where}: not YAML: {' '.join(str(e).split())}") from None
+    if tree is not None:
+        _check_shape(tree, Scenario, "", where)
     try:
         return yaml_load_typed(schema=Scenario, defaults=defaults, **kw)
-    except (RuntimeError, TypeError, ValueError, yaml.YAMLError) as e:
-        raise ScenarioError(f"{where}: {e}") from None
+    except (RuntimeError, TypeError, ValueError, AssertionError, AttributeError, KeyError,
+            yaml.YAMLError) as e:
+        raise ScenarioError(f"{where}: {' '.join(str(e).split())}") from None
+
+
+def _check_shape(node: object, schema: object, key: str, where: str) -> None:
+    """Raises ScenarioError where a YAML value is not the kind of node its schema field is (a
+    mapping for a section or a dict field, a list for a list field); scalars are the loader's."""
+    origin = typing.get_origin(schema)
+    if origin is typing.Union:
+        args = [a for a in typing.get_args(schema) if a is not type(None)]
+        if node is None or len(args) != 1:
+            return
+        schema, origin = args[0], typing.get_origin(args[0])
+    label = key or "the scenario"
+
+    def expected(kind: str) -> ScenarioError:
+        got = "a list" if isinstance(node, list) else f"{node!r}"
+        return ScenarioError(f"{where}: {label}: expected {kind}, got {got}")
+
+    if dc.is_dataclass(schema) or hasattr(schema, "__fields__"):
+        if not isinstance(node, dict):
+            raise expected(f"a mapping of {getattr(schema, '__name__', 'fields')} fields")
+        if dc.is_dataclass(schema):
+            fields = typing.get_type_hints(schema)
+        else:
+            fields = {f.name: f.type for f in schema.__fields__}
+        for k, v in node.items():
+            if k in fields:
+                _check_shape(v, fields[k], f"{key}.{k}" if key else str(k), where)
+    elif origin is dict:
+        if not isinstance(node, dict):
+            raise expected("a mapping")
+        value_type = typing.get_args(schema)[1]
+        for k, v in node.items():
+            _check_shape(v, value_type, f"{key}.{k}", where)
+    elif origin is list and not isinstance(node, list):
+        raise expected("a list")
 
 
 def overrides_to_yaml(overrides: typing.Sequence[str]) -> str:
