@@ -36,7 +36,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="the mock sensor's bias and probe inertia (ft-calibrate JSON); default: "
                         "the scenario's hardware.ft.calibration_path")
     p.add_argument("--duration", type=float, default=math.inf,
-                   help="simulated seconds to run (default: until interrupted)")
+                   help="simulated seconds to run, > 0 (default: until interrupted)")
     p.add_argument("--pause-ft-after", type=float, default=math.inf, metavar="S",
                    help="silence the Net F/T after S simulated seconds")
     p.add_argument("--pause-video-after", type=float, default=math.inf, metavar="S",
@@ -51,14 +51,20 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    from drake_us.checks import check_range, user_error_message
     from drake_us.hardware.config import load_calibration
-    from drake_us.hardware.gravity import CalibrationError, FtCalibration
+    from drake_us.hardware.gravity import FtCalibration
     from drake_us.hardware.mock_station import BuildMockHardware, MockHardwareError
-    from drake_us.station import ScenarioError, load_scenario, seed_station_context
+    from drake_us.station import load_scenario, seed_station_context
     from drake_us.station.scenario import SCENARIO_DIR
 
     prog = "mock_hardware.py"
     try:
+        check_range(args.duration, "--duration", 0.0, unit="s", lo_open=True, allow_inf=True,
+                    error=MockHardwareError)
+        for flag in ("pause_ft_after", "pause_video_after", "stop_arm_after"):
+            check_range(getattr(args, flag), f"--{flag.replace('_', '-')}", 0.0, unit="s",
+                        allow_inf=True, error=MockHardwareError)
         scenario = load_scenario(args.scenario, scenario_text=args.scenario_text,
                                  overrides=args.overrides)
         if scenario.hardware is None:
@@ -67,8 +73,11 @@ def main(argv: list[str] | None = None) -> int:
                else load_calibration(scenario.hardware.ft, SCENARIO_DIR.parent))
         scenario.meshcat.enabled = False
         mock = BuildMockHardware(scenario, calibration=cal, ft_process=not args.ft_in_process)
-    except (ScenarioError, MockHardwareError, CalibrationError, OSError) as e:
-        print(f"{prog}: error: {' '.join(str(e).split())}", file=sys.stderr)
+    except Exception as e:
+        msg = user_error_message(e)  # the project's, OS and decode errors: one line
+        if msg is None:
+            raise
+        print(f"{prog}: error: {msg}", file=sys.stderr)
         return 2
 
     from pydrake.systems.analysis import Simulator

@@ -6,7 +6,8 @@ Typed dataclasses for pydrake's ``yaml_load_typed`` (the ``drake_us.station.scen
     hardware:
       ft:
         protocol: netft            # or: lcm
-        netft: {host: 192.168.1.1, counts_per_force: 1000000, counts_per_torque: 1000000}
+        netft: {host: 192.168.1.1, local_host: 192.168.1.100,
+                counts_per_force: 1000000, counts_per_torque: 1000000}
         calibration_path: ft_calibration.json
       video:
         source: "0"                # device index, file or stream URL
@@ -24,6 +25,7 @@ from pathlib import Path
 
 from drake_us.hardware.gravity import FtCalibration
 from drake_us.hardware.mounting import SensorMounting
+from drake_us.hardware.network import LCM_SCOPES, local_address_towards
 
 
 class HardwareConfigError(ValueError):
@@ -46,6 +48,10 @@ class NetFtDriverConfig:
     restart_after_s: float = 0.25
     #: Local UDP port to bind (0: any free port).
     local_port: int = 0
+    #: Local address to bind: that of the interface wired to the sensor (e.g. 192.168.1.100);
+    #: empty: the address of the interface the kernel routes to ``host`` (127.0.0.1 for the
+    #: mock). Never the wildcard 0.0.0.0 (docs/hardware.md, Network setup).
+    local_host: str = ""
 
 
 @dc.dataclass
@@ -131,6 +137,11 @@ class HardwareConfig:
     #: Pose of the scan frame S in the world (robot base) as (w, x, y, z, px, py, pz), registered
     #: on the real patient; empty: the simulated volunteer's scan site (as ``MakeScanStation``).
     scan_frame_W: list[float] = dc.field(default_factory=list)
+    #: Where the arm's LCM multicast may reach (drake_us.hardware.network): "host" (default:
+    #: ttl=0, and a warning at start-up when the group is not routed through loopback),
+    #: "loopback" (ttl=0 and the loopback route required, else the station refuses to start),
+    #: "network" (a remote iiwa driver: ttl > 0 allowed, no checks).
+    lcm_scope: str = "host"
 
 
 def _positive(value: float, key: str) -> None:
@@ -147,6 +158,14 @@ def validate_hardware_config(c: HardwareConfig, where: str = "hardware") -> Hard
         _positive(getattr(ft.netft, key), f"{where}.ft.netft.{key}")
     if not 0 < ft.netft.port < 65536 or not 0 <= ft.netft.local_port < 65536:
         raise HardwareConfigError(f"{where}.ft.netft: port/local_port outside 0..65535")
+    if ft.netft.local_host.strip() in ("0.0.0.0", "*", "::"):
+        raise HardwareConfigError(
+            f"{where}.ft.netft.local_host: {ft.netft.local_host!r} binds every interface; give "
+            "the address of the interface wired to the sensor, or leave it empty (the route's)"
+        )
+    if not ft.netft.host.strip() or ft.netft.host.strip() in ("0.0.0.0", "255.255.255.255"):
+        raise HardwareConfigError(f"{where}.ft.netft.host: the sensor's address, got "
+                                  f"{ft.netft.host!r}")
     _positive(ft.poll_rate_hz, f"{where}.ft.poll_rate_hz")
     _positive(ft.stale_after_s, f"{where}.ft.stale_after_s")
     try:
@@ -175,6 +194,9 @@ def validate_hardware_config(c: HardwareConfig, where: str = "hardware") -> Hard
         raise HardwareConfigError(
             f"{where}.arm.retract_distance_m: must be in [0, 0.3] m, got {a.retract_distance_m}"
         )
+    if c.lcm_scope not in LCM_SCOPES:
+        raise HardwareConfigError(
+            f"{where}.lcm_scope: one of {', '.join(LCM_SCOPES)}, got {c.lcm_scope!r}")
     X = c.scan_frame_W
     if X:
         if len(X) != 7 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in X):
@@ -202,6 +224,17 @@ def load_calibration(
     return FtCalibration.load(p)
 
 
+def netft_local_host(n: NetFtDriverConfig) -> str:
+    """The local address the Net F/T client binds: ``local_host``, or the address of the
+    interface the kernel routes to the sensor. Raises ``HardwareConfigError`` if there is none."""
+    if n.local_host.strip():
+        return n.local_host.strip()
+    try:
+        return local_address_towards(n.host, n.port)
+    except ValueError as e:
+        raise HardwareConfigError(f"ft.netft.host: {e}") from None
+
+
 def make_wrench_source(ft: FtDriverConfig, lcm_buses: typing.Mapping[str, object] | None = None):
     """A ``NetFtClient`` or ``LcmForceTorqueSource`` (not yet started) for the configuration.
 
@@ -215,7 +248,7 @@ def make_wrench_source(ft: FtDriverConfig, lcm_buses: typing.Mapping[str, object
         return NetFtClient(
             n.host, n.port, CountsScale(n.counts_per_force, n.counts_per_torque),
             mounting=mounting, stale_after_s=ft.stale_after_s, restart_after_s=n.restart_after_s,
-            local_address=("0.0.0.0", n.local_port),
+            local_address=(netft_local_host(n), n.local_port),
         )
     if ft.protocol == "lcm":
         from drake_us.hardware.lcm_ft import LcmForceTorqueSource

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 from drake_us.hardware.config import HardwareConfigError, make_mounting
 from drake_us.hardware.gravity import FtCalibration
+from drake_us.hardware.network import NetworkError, check_station_lcm
 
 
 class MockHardwareError(ValueError):
@@ -119,6 +120,10 @@ def BuildMockHardware(scenario, *, calibration: FtCalibration | None = None, pat
         raise MockHardwareError(f"hardware.ft: {e}") from None
     drv = scenario.iiwa_driver
     mode = ParseIiwaControlMode(drv.control_mode)
+    try:  # the arm's bus: ttl=0, and a warning (or refusal) unless routed through loopback
+        check_station_lcm(scenario)
+    except NetworkError as e:
+        raise MockHardwareError(str(e)) from None
 
     builder = DiagramBuilder()
     buses = add_lcm_buses(builder, scenario.lcm_buses)

@@ -397,7 +397,9 @@ class NetFtClient:
       host, port: the sensor's address (RDT port 49152 by default).
       scale: counts-per-force/torque of the sensor's configuration.
       mounting: maps the sensor's own reading into the project's sensor frame T.
-      local_address: (ip, port) to bind; port 0 picks a free one.
+      local_address: (ip, port) to bind; port 0 picks a free one. The ip is the interface wired
+        to the sensor (``drake_us.hardware.config.netft_local_host``); the wildcard 0.0.0.0 is
+        refused, so the client never listens on every interface.
       clock: monotonic time source in seconds (injectable for tests).
     """
 
@@ -410,13 +412,16 @@ class NetFtClient:
         mounting: SensorMounting | None = None,
         stale_after_s: float = 0.05,
         restart_after_s: float = 0.25,
-        local_address: tuple[str, int] = ("0.0.0.0", 0),
+        local_address: tuple[str, int] = ("127.0.0.1", 0),
         parser: RdtStreamParser | None = None,
         clock: Callable[[], float] = time.monotonic,
         max_datagrams_per_poll: int = 100_000,
     ):
         if stale_after_s <= 0 or restart_after_s <= 0:
             raise ValueError("NetFtClient: stale_after_s and restart_after_s must be > 0")
+        if local_address[0] in ("", "0.0.0.0"):
+            raise ValueError("NetFtClient: local_address must name one interface (the one wired "
+                             f"to the sensor), not the wildcard {local_address[0]!r}")
         self.host = host
         self.port = int(port)
         self.scale = scale or CountsScale()

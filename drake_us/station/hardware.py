@@ -62,6 +62,7 @@ from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, Leaf
 from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource, Multiplexer
 from pydrake.systems.sensors import ImageLabel16I
 
+from drake_us.hardware.network import NetworkError, check_station_lcm
 from drake_us.station.scenario import Scenario, validate_scenario
 
 #: Output ports the hardware station has beyond the simulated station's.
@@ -352,6 +353,10 @@ def MakeHardwareStation(
         )
     if base_dir is None:
         base_dir = SCENARIO_DIR.parent
+    try:  # the LCM buses stay on this host (docs/hardware.md, Network setup)
+        check_station_lcm(scenario)
+    except NetworkError as e:
+        raise HardwareStationError(str(e)) from None
     drv = scenario.iiwa_driver
     try:
         mode = ParseIiwaControlMode(drv.control_mode)
