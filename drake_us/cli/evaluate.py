@@ -100,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
         if args.threads < 1:
             raise CliError(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
+    if args.out.exists() and not args.out.is_dir():
+        raise CliError(f"--out {args.out}: exists and is not a directory")
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     train, measure = quick_settings() if args.quick else full_settings()
     try:

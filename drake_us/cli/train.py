@@ -72,9 +72,37 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def check_device(name: str) -> None:
+    """``--device`` names a torch device that exists on this machine; ``CliError`` otherwise."""
+    import torch
+
+    from drake_us.cli import CliError
+
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, TypeError, ValueError):
+        raise CliError(f"--device {name!r}: not a torch device (cpu, cuda, cuda:N, mps)") from None
+    if dev.type == "cpu":
+        return
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            built = "with" if torch.backends.cuda.is_built() else "without"
+            raise CliError(f"--device {name}: no CUDA device is available (torch "
+                           f"{torch.__version__}, built {built} CUDA); use --device cpu")
+        n = torch.cuda.device_count()
+        if (dev.index or 0) >= n:
+            raise CliError(f"--device {name}: this machine has {n} CUDA device(s): "
+                           f"cuda:0..cuda:{n - 1}")
+        return
+    if dev.type == "mps" and torch.backends.mps.is_available():
+        return
+    raise CliError(f"--device {name}: not available on this machine; use cpu or cuda[:N]")
+
+
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from drake_us.checks import check_range
     from drake_us.cli import CliError
     from drake_us.demos.dataset import DatasetError, file_sha256
     from drake_us.skills.mae import MaeConfig, MaeConfigError
@@ -87,8 +115,14 @@ def run(args: argparse.Namespace) -> int:
         if args.threads < 1:
             raise CliError(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
+    check_device(args.device)
+    check_range(args.lr, "--lr", 0.0, 1.0, lo_open=True, error=CliError)
+    check_range(args.reg_covar, "--reg-covar", 0.0, 1.0, lo_open=True, error=CliError)
+    check_range(args.m_sigma, "--m-sigma", 0.0, 10.0, lo_open=True, error=CliError)
     if not args.data.is_file():
         raise CliError(f"--data {args.data}: no such file")
+    if args.out.exists() and not args.out.is_dir():
+        raise CliError(f"--out {args.out}: exists and is not a directory")
     if (args.out / MANIFEST).exists() and not args.overwrite:
         raise CliError(f"--out {args.out}: already holds a model (use --overwrite)")
     if args.mae_max_images < 0:
