@@ -187,13 +187,13 @@ def check_figure_path(out, flag: str) -> None:
     """A figure path matplotlib can write: a known extension, not a directory."""
     from matplotlib.backend_bases import FigureCanvasBase
 
+    if out.is_dir():
+        raise CliError(f"{flag} {out}: is a directory")
     kinds = FigureCanvasBase.get_supported_filetypes()
     ext = out.suffix.lower().lstrip(".")
     if ext not in kinds:
         raise CliError(f"{flag} {out}: unknown image type {out.suffix or '(no extension)'!r}; "
                        f"use one of {', '.join('.' + k for k in sorted(kinds))}")
-    if out.is_dir():
-        raise CliError(f"{flag} {out}: is a directory")
 
 
 def cmd_plot(args: argparse.Namespace) -> int:

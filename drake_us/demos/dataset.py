@@ -25,6 +25,7 @@ message names the file, the demonstration, the field and the index.
 
 from __future__ import annotations
 
+import atexit
 import fcntl
 import glob
 import hashlib
@@ -35,6 +36,7 @@ import signal
 import tempfile
 import threading
 import time
+import weakref
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -261,8 +263,25 @@ class _TargetLock:
             self._fd = None
 
 
+#: Writers not yet closed or aborted; a SIGTERM or the interpreter's exit aborts them.
+_OPEN_WRITERS: weakref.WeakSet[DatasetWriter] = weakref.WeakSet()
+
+
+def _abort_open_writers() -> None:
+    for w in list(_OPEN_WRITERS):
+        try:
+            w.abort()
+        except Exception:  # noqa: BLE001 - best effort on the way out
+            pass
+
+
 def _raise_on_sigterm(signum, _frame) -> None:
+    # Abort first: a writer used without ``with`` has no ``__exit__`` to do it.
+    _abort_open_writers()
     raise SystemExit(128 + signum)
+
+
+atexit.register(_abort_open_writers)
 
 
 class DatasetWriter:
@@ -338,6 +357,7 @@ class DatasetWriter:
             self._release()
             raise
         self._closed = False
+        _OPEN_WRITERS.add(self)
 
     def _remove_dead_temporaries(self) -> None:
         pattern = re.compile(rf"\.{re.escape(self.path.name)}\.{_TMP_CHARS}\.tmp")
@@ -411,6 +431,7 @@ class DatasetWriter:
             raise
         finally:
             self._closed = True
+            _OPEN_WRITERS.discard(self)
             self._release()
         return self.path
 
@@ -423,6 +444,7 @@ class DatasetWriter:
         finally:
             self._tmp.unlink(missing_ok=True)
             self._closed = True
+            _OPEN_WRITERS.discard(self)
             self._release()
 
 
@@ -470,6 +492,8 @@ class DemoDataset:
         import h5py
 
         self.path = Path(path)
+        if self.path.is_dir():
+            raise DatasetError(f"{self.path}: is a directory, not a data-set file")
         if not self.path.is_file():
             raise DatasetError(f"{self.path}: no such data-set file")
         try:
