@@ -101,6 +101,34 @@ def test_closed_loop_outputs(ci_run):
                                    abs=1)
 
 
+def test_a_finished_run_keeps_its_outputs_when_the_demonstrations_fail(tiny_scan_model,
+                                                                       tmp_path, monkeypatch):
+    """The demonstrations pass the check before the run and go bad during it: the distance is
+    skipped with a note; every output of the finished run is written."""
+    import drake_us.scan.run as run_mod
+    from drake_us.demos.dataset import DatasetError
+
+    model, data = tiny_scan_model
+    real, calls = run_mod.demo_w, []
+
+    def flaky(*args, **kwargs):
+        calls.append(args)
+        if len(calls) > 1:
+            raise DatasetError(f"{data}: not a readable HDF5 file (truncated or corrupted?)")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(run_mod, "demo_w", flaky)
+    out = tmp_path / "run"
+    res = run_scan(ScanOptions(volunteer=13, duration_s=0.5, align_s=0.5, scenario="ci",
+                               model_dir=model, out_dir=out, headless=True, demos_data=data,
+                               video=False, progress=False))
+    assert len(calls) == 2 and res.metrics["distribution_distance"] is None
+    assert any(n.startswith("distribution distance failed: DatasetError") for n in res.notes)
+    for name in ("timeseries.h5", "force.png", "orientation.png", "metrics.json", "events.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert json.loads((out / "metrics.json").read_text())["notes"] == res.notes
+
+
 def _err(capsys, argv):
     rc = main(argv)
     err = capsys.readouterr().err.strip()
