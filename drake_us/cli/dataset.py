@@ -171,6 +171,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
                                demos=args.demos, duration_s=args.duration)
     except ValueError as e:
         raise CliError(str(e)) from None
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers must be >= 1, got {args.workers}")
     t0 = time.perf_counter()
     path, generated = generate_dataset(args.out, cfg, workers=args.workers, force=args.force,
                                        progress=True)

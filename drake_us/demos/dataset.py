@@ -313,6 +313,9 @@ class DatasetWriter:
             raise ValueError(f"DatasetWriter mode must be 'w' or 'a', got {mode!r}")
         if self.path.is_dir():
             raise DatasetError(f"{self.path}: is a directory, not a data-set file")
+        blocker = next((p for p in self.path.parents if p.exists() and not p.is_dir()), None)
+        if blocker is not None:
+            raise DatasetError(f"{self.path}: {blocker} is not a directory")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as e:

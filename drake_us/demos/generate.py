@@ -180,14 +180,16 @@ def generate_dataset(out: str | os.PathLike, config: GenerationConfig | None = N
         if not (force or (replace_generated and generated)):
             raise DatasetError(f"{out}: exists and holds {what}; --force (force=True) "
                                "replaces it")
+    if workers is not None and workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     workers = workers or min(2, os.cpu_count() or 1)
     bar = None
-    if progress is True:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(config.volunteers) * config.demos, desc="generate", unit="demo")
     with DatasetWriter(out, overwrite=True,
                        attrs={"generator_config": config.to_json(), "source": "synthetic"}) as w:
+        if progress is True:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(config.volunteers) * config.demos, desc="generate", unit="demo")
         for demos in _results(config, workers):
             for d in demos:
                 w.add(d)

@@ -179,6 +179,8 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
         check_volunteer_id(s.volunteer, f"{where}: volunteer")
     except CohortError as e:
         raise ScenarioError(str(e)) from None
+    if not 0 <= s.random_seed < 2**32:
+        raise bad("random_seed", f"must be in 0..2**32-1, got {s.random_seed}")
 
     def positive(key: str, v: float) -> None:
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
