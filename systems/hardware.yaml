@@ -45,7 +45,10 @@ meshcat:
 lcm_buses:
   default:
     lcm_url: "memq://"
-  # The arm's bus between processes; ttl=0 keeps the multicast on this host.
+  # The arm's bus between processes; ttl=0 keeps what we send on this host. What we receive
+  # comes from the interface the kernel routes the group to: on the robot PC pin it to loopback
+  # (ip route add 239.241.129.93/32 dev lo) and set hardware.lcm_scope: loopback
+  # (docs/hardware.md, Network setup).
   iiwa:
     lcm_url: "udpm://239.241.129.93:20186?ttl=0"
 hardware:
@@ -61,6 +64,9 @@ hardware:
     netft:
       host: 127.0.0.1
       port: 49152
+      # the interface wired to the sensor (e.g. 192.168.1.100); "" = the one routed to host
+      # (here loopback). Never 0.0.0.0.
+      local_host: ""
       # ATI's default with force in N and torque in N m (the sensor's cfgcpf / cfgcpt)
       counts_per_force: 1000000
       counts_per_torque: 1000000
@@ -89,3 +95,6 @@ hardware:
     rate_hz: 100
   # empty: the scan site of the simulated volunteer (the mock's); on a real patient register it
   scan_frame_W: []
+  # host: warn at start-up if the LCM group is not routed through loopback; loopback: refuse;
+  # network: a remote iiwa driver (ttl > 0 allowed)
+  lcm_scope: host
