@@ -114,15 +114,6 @@ def check_range(
     return v
 
 
-def check_positive(
-    value: object, where: str, hi: float = math.inf, *, unit: str = "", allow_inf: bool = False,
-    error: type[Exception] = InputError,
-) -> float:
-    """A finite number in ``(0, hi]``."""
-    return check_range(value, where, 0.0, hi, unit=unit, lo_open=True, allow_inf=allow_inf,
-                       error=error)
-
-
 def check_array(
     values: ArrayLike, where: str, max_abs: float | Sequence[float] = math.inf, *,
     names: Sequence[str] | None = None, unit: str | Sequence[str] = "", index_offset: int = 0,

@@ -626,6 +626,8 @@ def test_netft_client_binds_the_interface_towards_the_sensor_never_the_wildcard(
             validate_hardware_config(bad)
     with pytest.raises(ValueError, match="wildcard"):
         NetFtClient("127.0.0.1", local_address=("0.0.0.0", 0))
+    with NetFtClient("localhost") as direct:  # the library default: the route's interface
+        assert direct._sock.getsockname()[0] == "127.0.0.1"
 
 
 def test_netft_client_drops_datagrams_from_another_port_of_the_sensor_host():

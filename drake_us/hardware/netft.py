@@ -44,6 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from drake_us.hardware.mounting import SensorMounting, WrenchSample
+from drake_us.hardware.network import local_address_towards
 
 FloatArray = NDArray[np.float64]
 
@@ -398,8 +399,9 @@ class NetFtClient:
       scale: counts-per-force/torque of the sensor's configuration.
       mounting: maps the sensor's own reading into the project's sensor frame T.
       local_address: (ip, port) to bind; port 0 picks a free one. The ip is the interface wired
-        to the sensor (``drake_us.hardware.config.netft_local_host``); the wildcard 0.0.0.0 is
-        refused, so the client never listens on every interface.
+        to the sensor; None (the default): the address of the interface the kernel routes to
+        ``host``, port 0. The wildcard 0.0.0.0 is refused: the client never listens on every
+        interface.
       clock: monotonic time source in seconds (injectable for tests).
     """
 
@@ -412,14 +414,14 @@ class NetFtClient:
         mounting: SensorMounting | None = None,
         stale_after_s: float = 0.05,
         restart_after_s: float = 0.25,
-        local_address: tuple[str, int] = ("127.0.0.1", 0),
+        local_address: tuple[str, int] | None = None,
         parser: RdtStreamParser | None = None,
         clock: Callable[[], float] = time.monotonic,
         max_datagrams_per_poll: int = 100_000,
     ):
         if stale_after_s <= 0 or restart_after_s <= 0:
             raise ValueError("NetFtClient: stale_after_s and restart_after_s must be > 0")
-        if local_address[0] in ("", "0.0.0.0"):
+        if local_address is not None and local_address[0] in ("", "0.0.0.0"):
             raise ValueError("NetFtClient: local_address must name one interface (the one wired "
                              f"to the sensor), not the wildcard {local_address[0]!r}")
         self.host = host
@@ -447,9 +449,12 @@ class NetFtClient:
         return self._sock is not None
 
     def start(self) -> NetFtClient:
-        """Opens the socket and sends the start-realtime request; ``OSError`` on a bad host."""
+        """Opens the socket and sends the start-realtime request; ``OSError`` on a bad host,
+        ``NetworkError`` when no interface routes to it."""
         if self._sock is None:
             self._peer_ip = socket.gethostbyname(self.host)
+            if self.local_address is None:
+                self.local_address = (local_address_towards(self._peer_ip, self.port), 0)
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.setblocking(False)
             sock.bind(self.local_address)
