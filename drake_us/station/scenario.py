@@ -207,9 +207,6 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
     if s.iiwa_driver.control_mode not in IIWA_CONTROL_MODES:
         raise bad("iiwa_driver.control_mode",
                   f"{s.iiwa_driver.control_mode!r} is not one of {', '.join(IIWA_CONTROL_MODES)}")
-    if s.iiwa_driver.lcm_bus not in s.lcm_buses:
-        raise bad("iiwa_driver.lcm_bus",
-                  f"no LCM bus {s.iiwa_driver.lcm_bus!r} in lcm_buses ({', '.join(s.lcm_buses)})")
     positive("patient.torso_length_m", s.patient.torso_length_m)
     positive("patient.resolution_hint_m", s.patient.resolution_hint_m)
     if s.patient.resolution_hint_m > 0.05:
@@ -249,14 +246,14 @@ def _check_hardware_buses(s: Scenario, where: str) -> None:
     """The LCM buses the hardware uses exist and stay on this host: a ``udpm://`` URL with
     ``ttl`` > 0 sends the arm's traffic to the network, refused unless ``hardware.lcm_scope``
     is "network" (the route of the group is checked when the station starts)."""
-
     used = {s.iiwa_driver.lcm_bus}
     if s.hardware.ft.protocol == "lcm":
         used.add(s.hardware.ft.lcm.lcm_bus)
     for name in sorted(used):
         params = s.lcm_buses.get(name)
         if params is None:
-            raise ScenarioError(f"{where}: lcm_buses: no bus {name!r} (used by the hardware)")
+            raise ScenarioError(f"{where}: lcm_buses: no bus {name!r} (iiwa_driver.lcm_bus or "
+                                f"hardware.ft.lcm.lcm_bus names it; have {', '.join(s.lcm_buses)})")
         try:
             ttl = lcm_url_ttl(params.lcm_url)
         except ValueError as e:
