@@ -8,6 +8,11 @@ from collections import defaultdict
 import numpy as np
 
 from drake_us.cli import CliError
+from drake_us.cohort import CohortError, check_volunteer_id
+from drake_us.demos.dataset import DatasetError, DemoDataset
+from drake_us.demos.generate import GenerationConfig, generate_dataset
+from drake_us.demos.importer import RecordingError, import_recording, parse_crop
+from drake_us.demos.plots import plot_demo
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,7 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     gen.add_argument("--duration", type=float, default=None,
                      help="fixed demonstration length in s (default: the protocol's 40-80 s)")
     gen.add_argument("--workers", type=int, default=None, help="processes (default: 2)")
-    gen.add_argument("--force", action="store_true", help="regenerate even if cached")
+    gen.add_argument("--force", action="store_true",
+                     help="regenerate even if cached, replacing an existing data set at --out "
+                          "(a file that is not a data set is never replaced)")
     gen.set_defaults(func=cmd_generate)
 
     plot = dsub.add_parser("plot", help="PNG of one demonstration: traces and sample frames")
@@ -55,7 +62,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _open(path: str):
-    from drake_us.demos.dataset import DatasetError, DemoDataset
 
     try:
         return DemoDataset(path)
@@ -85,7 +91,6 @@ def summarize(ds) -> list[dict[str, float]]:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from drake_us.demos.dataset import DatasetError
 
     with _open(args.file) as ds:
         try:
@@ -105,7 +110,6 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from drake_us.demos.dataset import DatasetError
 
     with _open(args.file) as ds:
         try:
@@ -118,9 +122,6 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_import(args: argparse.Namespace) -> int:
-    from drake_us.cohort import CohortError, check_volunteer_id
-    from drake_us.demos.dataset import DatasetError
-    from drake_us.demos.importer import RecordingError, import_recording, parse_crop
 
     try:
         check_volunteer_id(args.volunteer, "--volunteer")
@@ -136,33 +137,39 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 def parse_ids(text: str) -> tuple[int, ...]:
     """'1-24' or '1,5,13' or '1-3,7' -> ids."""
-    from drake_us.cohort import CohortError, check_volunteer_id
 
     ids: list[int] = []
     try:
         for part in text.split(","):
             if "-" in part:
                 a, b = (int(x) for x in part.split("-", 1))
+                if b < a:
+                    raise CliError(f"--volunteers {text!r}: range {part.strip()} is reversed "
+                                   f"(write {b}-{a})")
                 ids.extend(range(a, b + 1))
             else:
                 ids.append(int(part))
-        return tuple(check_volunteer_id(i, "--volunteers") for i in ids)
+        out = tuple(check_volunteer_id(i, "--volunteers") for i in ids)
     except ValueError as e:
         if isinstance(e, CohortError):
             raise CliError(str(e)) from None
         raise CliError(f"--volunteers {text!r}: expected ids like 1-24 or 1,5,13") from None
+    if len(set(out)) != len(out):
+        raise CliError(f"--volunteers {text!r}: names a volunteer twice")
+    return out
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
     import time
 
-    from drake_us.demos.generate import GenerationConfig, generate_dataset
 
     try:
         cfg = GenerationConfig(seed=args.seed, volunteers=parse_ids(args.volunteers),
                                demos=args.demos, duration_s=args.duration)
     except ValueError as e:
         raise CliError(str(e)) from None
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers must be >= 1, got {args.workers}")
     t0 = time.perf_counter()
     path, generated = generate_dataset(args.out, cfg, workers=args.workers, force=args.force,
                                        progress=True)
@@ -175,10 +182,22 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def check_figure_path(out, flag: str) -> None:
+    """A figure path matplotlib can write: a known extension, not a directory."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    if out.is_dir():
+        raise CliError(f"{flag} {out}: is a directory")
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    ext = out.suffix.lower().lstrip(".")
+    if ext not in kinds:
+        raise CliError(f"{flag} {out}: unknown image type {out.suffix or '(no extension)'!r}; "
+                       f"use one of {', '.join('.' + k for k in sorted(kinds))}")
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from drake_us.demos.plots import plot_demo
 
     with _open(args.file) as ds:
         if args.demo:
@@ -186,12 +205,15 @@ def cmd_plot(args: argparse.Namespace) -> int:
                 key = tuple(int(x) for x in args.demo.split(","))
             except ValueError:
                 raise CliError(f"--demo {args.demo!r}: expected volunteer,demo") from None
-        else:
+        elif len(ds):
             key = ds.keys()[0]
+        else:
+            raise CliError(f"{args.file}: holds no demonstrations")
         if key not in ds:
             raise CliError(f"{args.file}: no demonstration {args.demo}")
         out = Path(args.out or Path(args.file).with_name(
             f"{Path(args.file).stem}_v{key[0]:02d}_d{key[1]}.png"))
+        check_figure_path(out, "--out")
         plot_demo(ds.load(key, truth=True), out)
     print(f"wrote {out}")
     return 0

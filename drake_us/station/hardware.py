@@ -75,6 +75,7 @@ from pydrake.systems.sensors import ImageLabel16I
 from drake_us.arm import add_arm, dls_ik, make_arm_plant, solve_start_pose
 from drake_us.geometry import quat_normalize, to_drake_transform
 from drake_us.hardware.lcm_relay import LcmValidatingRelay, check_iiwa_status
+from drake_us.hardware.network import NetworkError, check_station_lcm
 from drake_us.hardware.systems import AddHardwareSensors
 from drake_us.station.patient import default_patient, start_pose_world
 from drake_us.station.scenario import Scenario, StationError, validate_scenario
@@ -336,6 +337,10 @@ def MakeHardwareStation(
         )
     if base_dir is None:
         base_dir = Path.cwd()
+    try:  # the LCM buses stay on this host (docs/hardware.md, Network setup)
+        check_station_lcm(scenario)
+    except NetworkError as e:
+        raise HardwareStationError(str(e)) from None
     drv = scenario.iiwa_driver
     try:
         mode = ParseIiwaControlMode(drv.control_mode)

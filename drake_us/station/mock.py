@@ -39,6 +39,7 @@ from drake_us.hardware.lcm_relay import LcmValidatingRelay, check_iiwa_command
 from drake_us.hardware.mock_systems import MjpegMockSystem, NetFtMockSystem
 from drake_us.hardware.netft import CountsScale
 from drake_us.hardware.netft_process import ProcessNetFtServer
+from drake_us.hardware.network import NetworkError, check_station_lcm
 from drake_us.hardware.video import CropRect
 from drake_us.station.hardware import add_lcm_buses
 from drake_us.station.station import MakeScanStation
@@ -120,6 +121,10 @@ def BuildMockHardware(scenario, *, calibration: FtCalibration | None = None, pat
         raise MockHardwareError(f"hardware.ft: {e}") from None
     drv = scenario.iiwa_driver
     mode = ParseIiwaControlMode(drv.control_mode)
+    try:  # the arm's bus: ttl=0, and a warning (or refusal) unless routed through loopback
+        check_station_lcm(scenario)
+    except NetworkError as e:
+        raise MockHardwareError(str(e)) from None
 
     builder = DiagramBuilder()
     buses = add_lcm_buses(builder, scenario.lcm_buses)
