@@ -9,6 +9,7 @@ import pytest
 
 from drake_us.anatomy import Tissue, make_patient
 from drake_us.examination.scores import (
+    SCAN_PHASE,
     EpisodeRun,
     EpisodeScorer,
     EpisodeScores,
@@ -72,6 +73,12 @@ def run_from(labels, q=(1.0, 0, 0, 0), p=(0.0, 0, 0), force=8.0, phase=2, rate_h
     p = np.broadcast_to(np.asarray(p, float), (n, 3))
     return EpisodeRun(np.arange(n) / rate_hz + 3.0, np.concatenate([q, p], 1),
                       np.full(n, force), labels, np.broadcast_to(phase, (n,)))
+
+
+def test_scan_phase_is_the_supervisors():
+    from drake_us.control import Phase
+
+    assert SCAN_PHASE == Phase.SCAN
 
 
 def test_fractions(patient):

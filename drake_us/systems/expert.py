@@ -45,6 +45,7 @@ from pydrake.systems.primitives import Demultiplexer
 from pydrake.systems.sensors import ImageLabel16I
 
 from drake_us.anatomy.tissues import KIDNEY_LABELS
+from drake_us.control import Phase as ControllerPhase
 from drake_us.demos.sonographer import SonographerConfig
 from drake_us.demos.strategy import (
     STATE_SIZE,
@@ -62,8 +63,8 @@ from drake_us.systems.controller import ScanController, ScanControllerConfig
 from drake_us.systems.scan import station_scan_frame
 
 IMAGE_SIZE = 224
-#: The supervisor's SCAN phase (``drake_us.control.Phase.SCAN``).
-CONTROLLER_SCAN = 2
+#: The supervisor's SCAN phase.
+CONTROLLER_SCAN = int(ControllerPhase.SCAN)
 W_DIM = 10
 
 # State layout after the strategy's entries.
@@ -76,7 +77,8 @@ def expert_habits(bmi: float, seed: int = 0, scan_duration_s: float = 60.0,
                   config: SonographerConfig | None = None, **overrides) -> Habits:
     """Habits of the expert: drawn as a demonstration's (``sample_habits``) from ``seed``, with
     ``total_T`` the scan's planned frames and any field replaced by ``overrides`` (e.g.
-    ``short_axis=True``)."""
+    ``short_axis=True``). Frame counts are at ``config.rate_hz`` (10 Hz): run the expert at that
+    image rate."""
     cfg = config or SonographerConfig()
     if not (np.isfinite(scan_duration_s) and scan_duration_s > 0):
         raise ValueError(f"expert_habits: scan_duration_s must be > 0, got {scan_duration_s}")
@@ -208,7 +210,7 @@ class ExpertScanSystems:
     policy: ExpertSonographerSystem
     controller: ScanController
     fz_target: Demultiplexer
-    encoder: None = None
+    encoder: object | None = None
 
     @property
     def expert(self) -> ExpertSonographerSystem:
