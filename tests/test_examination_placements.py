@@ -76,7 +76,7 @@ def test_bad_input_is_a_clear_error():
         sample_placement(0, -1)
     with pytest.raises(PlacementError, match="torso_radius_m"):
         Placement().pose_S(0.0)
-    with pytest.raises(PlacementError, match="max_offset_m"):
+    with pytest.raises(ValueError, match="max_offset_m"):
         PlacementRanges(max_offset_m=-1.0)
 
 

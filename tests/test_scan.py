@@ -197,3 +197,37 @@ def test_composition_into_another_diagram(tiny_scan_model):
     assert phases[-1] in (Phase.RETRACT, Phase.DONE) and Phase.SCAN in phases
     assert skill.controller.events[-1].message in ("stop requested", "clear of the patient",
                                                    "retract timeout")
+
+
+def test_placement_spec_parses_seeded_and_explicit_placements():
+    from drake_us.scan.run import ScanError, placement_overrides
+    from drake_us.station.patient import sample_placement_values
+
+    assert placement_overrides(None) == []
+    seeded = placement_overrides("case=3,seed=2")
+    assert seeded[0] == f"placement.yaw_rad={sample_placement_values(2, 3)[0]!r}"
+    assert placement_overrides("case=0") == [f"placement.{k}=0.0" for k in (
+        "yaw_rad", "tilt_rad", "rock_rad", "offset_x_m", "offset_s_m")]
+    explicit = placement_overrides("yaw=30,x=5")
+    assert "placement.yaw_rad=0.5235987755982988" in explicit
+    assert "placement.offset_x_m=0.005" in explicit
+    for bad in ("yaw=abc", "case=1.5", "spin=3", "case=1,yaw=2", "yaw=nan"):
+        with pytest.raises(ScanError, match="--placement"):
+            placement_overrides(bad)
+
+
+def test_hold_still_from_a_placement_keeps_its_orientation(tmp_path):
+    """The baseline policy and the placement path end to end: the probe starts at the seeded
+    placement, approaches, and holds that orientation at 10 N (not vertical)."""
+    from drake_us.scan.run import placement_overrides
+
+    r = run_scan(ScanOptions(volunteer=13, duration_s=1.0, scenario="ci", out_dir=tmp_path,
+                             headless=True, meshcat=False, video=False, progress=False,
+                             policy="hold", placement=placement_overrides("case=3,seed=0")))
+    m = r.metrics
+    assert m["finished"] and not m["faults"] and m["policy"] == "hold"
+    assert abs(m["placement"]["yaw_rad"]) > 0.1
+    with h5py.File(r.files["timeseries"]) as f:
+        q = np.asarray(f["control"]["quat"])
+    angle = np.degrees(2 * np.arccos(np.minimum(1.0, np.abs(q[:, 0]))))
+    assert angle.min() > 20.0  # it never went back to vertical

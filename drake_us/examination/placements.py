@@ -37,7 +37,13 @@ from pydrake.math import RigidTransform
 from drake_us.anatomy import make_patient
 from drake_us.arm import IK_SEED, make_arm_plant, solve_start_pose
 from drake_us.geometry import quat_to_matrix, to_drake_transform
-from drake_us.station.patient import placement_pose_S, placement_start_pose_S, start_pose_world
+from drake_us.station.patient import (
+    PlacementRanges,
+    placement_pose_S,
+    placement_start_pose_S,
+    sample_placement_values,
+    start_pose_world,
+)
 from drake_us.station.scenario import PlacementConfig
 from drake_us.station.station import FACE_SIZE_M
 
@@ -47,24 +53,6 @@ BRANCH_TOLERANCE_RAD = 0.5
 
 class PlacementError(ValueError):
     """Bad placement input, or no reachable placement found; the message names what and where."""
-
-
-@dataclass(frozen=True)
-class PlacementRanges:
-    """Half-ranges of the sampled placement (rad, m)."""
-
-    max_yaw_rad: float = math.radians(60.0)
-    max_tilt_rad: float = math.radians(12.0)
-    max_rock_rad: float = math.radians(12.0)
-    max_offset_m: float = 0.020
-
-    def __post_init__(self) -> None:
-        for name in ("max_yaw_rad", "max_tilt_rad", "max_rock_rad", "max_offset_m"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise PlacementError(f"PlacementRanges: {name} must be finite and >= 0, got {v}")
-        if self.max_tilt_rad >= math.pi / 2 or self.max_rock_rad >= math.pi / 2:
-            raise PlacementError("PlacementRanges: tilt and rock must stay below 90 degrees")
 
 
 @dataclass(frozen=True)
@@ -176,13 +164,8 @@ def sample_placement(seed: int, index: int, attempt: int = 0,
                             (("seed", seed), ("index", index), ("attempt", attempt)))
     if index == 0:
         return Placement(index=0, attempt=0)
-    r = ranges or PlacementRanges()
-    rng = np.random.default_rng(np.random.SeedSequence([seed, index, attempt]))
-    yaw, tilt, rock = rng.uniform(-1.0, 1.0, 3) * [r.max_yaw_rad, r.max_tilt_rad, r.max_rock_rad]
-    radius = r.max_offset_m * math.sqrt(rng.random())  # uniform on the disc
-    angle = rng.uniform(0.0, 2.0 * math.pi)
-    return Placement(float(yaw), float(tilt), float(rock), radius * math.cos(angle),
-                     radius * math.sin(angle), index=index, attempt=attempt)
+    yaw, tilt, rock, x, s = sample_placement_values(seed, index, attempt, ranges)
+    return Placement(yaw, tilt, rock, x, s, index=index, attempt=attempt)
 
 
 def sample_placements(n: int, seed: int, ranges: PlacementRanges | None = None

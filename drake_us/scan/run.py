@@ -26,6 +26,7 @@ import math
 import os
 import sys
 import time
+from dataclasses import asdict as dc_asdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,8 +34,9 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from drake_us.arm import default_arm_positions, make_arm_plant
 from drake_us.checks import MAX_REALTIME_RATE, MAX_SCAN_DURATION_S, check_range, user_error_message
-from drake_us.cohort import CohortError, check_volunteer_id
+from drake_us.cohort import CohortError, check_volunteer_id, volunteer
 from drake_us.control import Phase
 from drake_us.demos.dataset import DatasetError, DemoDataset
 from drake_us.resources import default_model_dir
@@ -49,9 +51,19 @@ from drake_us.station import (
     load_scenario,
     seed_station_context,
 )
+from drake_us.station.patient import sample_placement_values
 from drake_us.station.visualization import make_meshcat, save_recording
 from drake_us.systems.controller import DIAGNOSTICS
-from drake_us.systems.scan import AddSkillScanController, load_skill_model
+from drake_us.systems.expert import AddExpertScanController, expert_habits
+from drake_us.systems.policies import ConstantPolicySystem
+from drake_us.systems.scan import (
+    AddScanController,
+    AddSkillScanController,
+    load_skill_model,
+    start_orientation,
+    station_image_period,
+    station_scan_frame,
+)
 
 #: The demonstrations for the distribution distance, if present (relative to the working
 #: directory: where ``drake-us dataset generate --out data/benchmark.h5`` writes them).
@@ -93,6 +105,11 @@ class ScanOptions:
     #: Simulator target realtime rate (0: as fast as possible).
     realtime_rate: float = 0.0
     progress: bool = True
+    #: Which policy drives the controller (``POLICIES``): the learned skill by default.
+    policy: str = "skill"
+    #: Start placement (``--placement``), as scenario overrides (``placement.*``); empty: the
+    #: scenario's (default the vertical start pose at the scan site).
+    placement: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -120,6 +137,8 @@ def _check_options(o: ScanOptions) -> None:
     check_range(o.realtime_rate, "--realtime-rate", 0.0, MAX_REALTIME_RATE, error=ScanError)
     if o.model_dir is not None and not Path(o.model_dir).is_dir():
         raise ScanError(f"--model {o.model_dir}: no such model directory")
+    if o.policy not in POLICIES:
+        raise ScanError(f"--policy {o.policy!r}: one of {', '.join(POLICIES)}")
     out = Path(o.out_dir)
     if out.exists() and not out.is_dir():
         raise ScanError(f"--out {out}: exists and is not a directory")
@@ -142,7 +161,7 @@ def _check_options(o: ScanOptions) -> None:
 
 def scenario_overrides(o: ScanOptions) -> list[str]:
     """The scenario overrides the options stand for (after the user's own ``--set``)."""
-    out = [*o.overrides, f"volunteer={int(o.volunteer)}",
+    out = [*o.overrides, *o.placement, f"volunteer={int(o.volunteer)}",
            f"controller.supervisor.scan_duration={float(o.duration_s)!r}",
            f"controller.supervisor.align_duration={float(o.align_s)!r}"]
     if o.model_dir is not None:
@@ -193,9 +212,9 @@ def build_scan_diagram(scenario, model, options: ScanOptions, meshcat=None,
     builder = DiagramBuilder()
     station = builder.AddSystem(MakeScanStation(scenario, meshcat))
     station.set_name("station")
-    systems = AddSkillScanController(builder, station, model, scenario=scenario)
+    systems = add_policy(builder, station, scenario, options.policy, model)
     sinks = add_scan_loggers(builder, station, systems, scenario.controller.period_s)
-    period = systems.encoder.period_s
+    period = systems.policy.period_s
     rec = builder.AddSystem(FrameRecorder(period, scenario.skill.encoder_offset_s, video_path))
     rec.set_name("frame_recorder")
     builder.Connect(station.GetOutputPort("ultrasound.image"), rec.GetInputPort("image"))
@@ -207,6 +226,55 @@ def build_scan_diagram(scenario, model, options: ScanOptions, meshcat=None,
     diagram.set_name("closed_loop_scan")
     return diagram, {"station": station, "systems": systems, "sinks": sinks, "recorder": rec,
                      "scenario": scenario}
+
+
+#: The policies a scan can run: the learned skill, the synthetic sonographer (reads the
+#: simulator's labels: an upper bound and a check of the scores) and holding still.
+POLICIES = ("skill", "expert", "hold")
+#: The hold-still baseline's normal force (N).
+HOLD_FORCE_N = 10.0
+
+
+@dataclass
+class PolicySystems:
+    """What ``add_policy`` added for a policy without an encoder (``expert``, ``hold``)."""
+
+    policy: object
+    controller: object
+    fz_target: object
+    encoder: object | None = None
+
+
+def add_policy(builder, station, scenario, policy: str, model=None):
+    """Adds ``policy`` (one of ``POLICIES``) and the scan controller onto ``station``, all with
+    the scenario's settings. Returns the added systems (``.policy``, ``.controller``, and
+    ``.encoder`` for the skill)."""
+    if policy == "skill":
+        return AddSkillScanController(builder, station, model, scenario=scenario)
+    sup = scenario.controller.supervisor
+    if policy == "expert":
+        bmi = volunteer(scenario.volunteer).bmi
+        habits = expert_habits(bmi, seed=scenario.random_seed,
+                               scan_duration_s=float(sup.scan_duration or 60.0))
+        s = AddExpertScanController(builder, station, habits,
+                                    controller_config=scenario.controller,
+                                    seed=scenario.random_seed)
+        return PolicySystems(s.policy, s.controller, s.fz_target)
+    if policy == "hold":
+        plant = station.GetSubsystemByName("plant")
+        arm = make_arm_plant()
+        q0 = default_arm_positions(plant)
+        q_start = start_orientation(arm, station_scan_frame(station), q0)
+        q_start = np.array([1.0, 0, 0, 0]) if q_start is None else q_start
+        hold = builder.AddSystem(ConstantPolicySystem(
+            np.concatenate([q_start, [0.0, 0.0, HOLD_FORCE_N, 0.0, 0.0, 0.0]]),
+            station_image_period(station, scenario.skill.image_period_s),
+            scenario.skill.policy_offset_s))
+        hold.set_name("hold_still")
+        ctl, demux = AddScanController(builder, station, hold, controller=scenario.controller,
+                                       arm_plant=arm, q_initial=q0)
+        return PolicySystems(hold, ctl, demux)
+    raise ScanError(f"--policy {policy!r}: one of {', '.join(POLICIES)}")
 
 
 def _progress_line(t, t_max, phase, fz, rtf) -> str:
@@ -260,7 +328,7 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
     """Validates, builds, simulates, writes the outputs and returns the metrics."""
     _check_options(options)
     scenario = _load_scenario(options)
-    model = _load_model(scenario)
+    model = _load_model(scenario) if options.policy == "skill" else None
     out_dir = Path(options.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     notes: list[str] = []
@@ -305,6 +373,8 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
     m = scan_metrics(control, frames, contact_force_N=sup.contact_lost_force,
                      fz_clip=(sup.contact_force, sup.force_limit - sup.force_margin))
     m["volunteer"] = int(options.volunteer)
+    m["policy"] = options.policy
+    m["placement"] = dc_asdict(scenario.placement)
     m["scan_duration_s"] = float(options.duration_s)
     m["sim_time_s"] = timing["sim_time_s"]
     m["wall_time_s"] = timing["wall_time_s"]
@@ -314,8 +384,9 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
     m["finished"] = bool(timing["finished"])
     m["force_limit_N"] = float(sup.force_limit)
     m["max_force_below_limit"] = bool(m["max_force_N"] < sup.force_limit)
-    enc_t = np.asarray(parts["systems"].encoder.step_times_s)
-    pol_t = np.asarray(parts["systems"].policy.step_times_s)
+    enc = parts["systems"].encoder
+    enc_t = np.asarray(enc.step_times_s if enc is not None else [])
+    pol_t = np.asarray(getattr(parts["systems"].policy, "step_times_s", []))
     n = min(len(enc_t), len(pol_t))
     m["policy_fps"] = float(1.0 / np.median(enc_t[:n] + pol_t[:n])) if n else float("nan")
     m["encoder_ms_median"] = float(1e3 * np.median(enc_t)) if len(enc_t) else float("nan")
@@ -384,7 +455,7 @@ def _distance_to_demos(demos_path: Path | None, volunteer: int, control: dict, p
     try:
         demos = demo_w(demos_path, volunteer)
         scan = np.asarray(control["phase"]).round() == 2
-        step = max(1, int(round(parts["systems"].encoder.period_s
+        step = max(1, int(round(parts["systems"].policy.period_s
                                 / scenario.controller.period_s)))
         w_loop = np.concatenate([control["quat"], control["wrench"]], axis=1)[scan][::step]
         if not demos:
@@ -468,6 +539,49 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realtime-rate", type=float, default=0.0,
                         help="simulator target realtime rate (0: as fast as possible)")
     parser.add_argument("--quiet", action="store_true", help="no progress display")
+    parser.add_argument("--policy", default="skill", choices=POLICIES,
+                        help="what drives the controller: the learned skill (default), the "
+                             "synthetic sonographer (expert, reads the simulator's labels) or "
+                             "hold (hold the start pose at 10 N)")
+    parser.add_argument("--placement", default=None, metavar="SPEC",
+                        help="start placement: 'case=I[,seed=S]' (case I of the examination "
+                             "benchmark's seeded placements; 0 = nominal) or explicit "
+                             "'yaw=DEG,tilt=DEG,rock=DEG,x=MM,s=MM' (any subset)")
+
+
+def placement_overrides(spec: str | None) -> list[str]:
+    """Scenario overrides for a ``--placement`` spec (see ``add_arguments``); ScanError on a bad
+    one. Seeded cases are those of ``drake_us.examination`` (same seed, same case)."""
+    if not spec:
+        return []
+    items = {}
+    for part in spec.split(","):
+        key, sep, value = part.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            items[key.strip()] = float(value)
+        except ValueError:
+            raise ScanError(f"--placement {spec!r}: expected key=number items, got {part!r}"
+                            ) from None
+    if not all(math.isfinite(v) for v in items.values()):
+        raise ScanError(f"--placement {spec!r}: values must be finite")
+    if "case" in items:
+        extra = set(items) - {"case", "seed"}
+        case, seed = items["case"], items.get("seed", 0.0)
+        if extra or case != int(case) or case < 0 or seed != int(seed) or seed < 0:
+            raise ScanError(f"--placement {spec!r}: 'case=I[,seed=S]' with integers >= 0")
+        values = sample_placement_values(int(seed), int(case))
+    else:
+        unknown = set(items) - {"yaw", "tilt", "rock", "x", "s"}
+        if unknown:
+            raise ScanError(f"--placement {spec!r}: unknown {', '.join(sorted(unknown))} (yaw, "
+                            "tilt, rock in degrees; x, s in mm)")
+        values = (math.radians(items.get("yaw", 0.0)), math.radians(items.get("tilt", 0.0)),
+                  math.radians(items.get("rock", 0.0)), 1e-3 * items.get("x", 0.0),
+                  1e-3 * items.get("s", 0.0))
+    keys = ("yaw_rad", "tilt_rad", "rock_rad", "offset_x_m", "offset_s_m")
+    return [f"placement.{k}={v!r}" for k, v in zip(keys, values)]
 
 
 def options_from_args(args: argparse.Namespace) -> ScanOptions:
@@ -477,6 +591,7 @@ def options_from_args(args: argparse.Namespace) -> ScanOptions:
         scenario_text=args.scenario_text, overrides=list(args.overrides),
         model_dir=args.model, out_dir=out, headless=args.headless,
         meshcat=not args.no_meshcat, align_s=args.align, demos_data=args.demos_data,
+        policy=args.policy, placement=placement_overrides(args.placement),
         video=not args.no_video, realtime_rate=args.realtime_rate, progress=not args.quiet,
     )
 

@@ -180,3 +180,39 @@ def placement_start_pose_S(placement, torso_radius_m: float,
     along = float(R_SP[:, 2] @ n_S)   # cos of the beam's angle to the normal
     lift = max(0.0, float(depth.max())) / max(along, 1e-6)
     return RigidTransform(RotationMatrix(R_SP), p - lift * R_SP[:, 2])
+
+
+@dataclass(frozen=True)
+class PlacementRanges:
+    """Half-ranges of the sampled placement (rad, m)."""
+
+    max_yaw_rad: float = math.radians(60.0)
+    max_tilt_rad: float = math.radians(12.0)
+    max_rock_rad: float = math.radians(12.0)
+    max_offset_m: float = 0.020
+
+    def __post_init__(self) -> None:
+        for name in ("max_yaw_rad", "max_tilt_rad", "max_rock_rad", "max_offset_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"PlacementRanges: {name} must be finite and >= 0, got {v}")
+        if self.max_tilt_rad >= math.pi / 2 or self.max_rock_rad >= math.pi / 2:
+            raise ValueError("PlacementRanges: tilt and rock must stay below 90 degrees")
+
+
+def sample_placement_values(seed: int, index: int, attempt: int = 0,
+                            ranges: PlacementRanges | None = None
+                            ) -> tuple[float, float, float, float, float]:
+    """(yaw, tilt, rock, offset_x, offset_s) (rad, m) of candidate ``attempt`` of placement case
+    ``index``: case 0 is the nominal placement (zeros); otherwise yaw, tilt and rock uniform in
+    their ranges and the contact point uniform on the disc of skin of radius ``max_offset_m``.
+    Deterministic in ``(seed, index, attempt)``, each from its own ``SeedSequence``."""
+    if index == 0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0
+    r = ranges or PlacementRanges()
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index), int(attempt)]))
+    yaw, tilt, rock = rng.uniform(-1.0, 1.0, 3) * [r.max_yaw_rad, r.max_tilt_rad, r.max_rock_rad]
+    radius = r.max_offset_m * math.sqrt(rng.random())  # uniform on the disc
+    angle = rng.uniform(0.0, 2.0 * math.pi)
+    return (float(yaw), float(tilt), float(rock), radius * math.cos(angle),
+            radius * math.sin(angle))
