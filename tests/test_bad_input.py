@@ -314,7 +314,7 @@ def test_distance_to_demos_never_raises(tmp_path):
     write_dataset(gone, [make_demo(13, 1)])
     gone.write_bytes(b"overwritten meanwhile")  # the file went bad during the run
     notes: list[str] = []
-    assert _distance_to_demos(gone, 13, {}, {}, notes) is None
+    assert _distance_to_demos(gone, 13, {}, {}, None, notes) is None
     assert len(notes) == 1 and notes[0].startswith("distribution distance failed: DatasetError")
 
 

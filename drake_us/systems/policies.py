@@ -18,6 +18,13 @@ from drake_us.geometry import quat_canonical, quat_normalize
 W_DIM = 10
 
 
+def _constant(value: np.ndarray):
+    def calc(context, output: BasicVector) -> None:
+        output.SetFromVector(value)
+
+    return calc
+
+
 class ConstantPolicySystem(LeafSystem):
     """A policy that always asks for ``w = (q_SP (w, x, y, z), wrench (N, N·m))``."""
 
@@ -38,8 +45,7 @@ class ConstantPolicySystem(LeafSystem):
         for name, value in (("q_SP_target", w[:4]), ("wrench_target", w[4:]), ("w_target", w),
                             ("stable", [1.0]), ("log_likelihood", [np.nan]),
                             ("component", [-1.0]), ("valid", [1.0])):
-            self.DeclareVectorOutputPort(
-                name, len(value), lambda c, o, v=np.array(value): o.SetFromVector(v))
+            self.DeclareVectorOutputPort(name, len(value), _constant(np.array(value)))
         self.DeclareVectorOutputPort("image_stamp_s", 1, self._out_stamp,
                                      prerequisites_of_calc=deps)
 
