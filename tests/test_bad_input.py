@@ -616,7 +616,8 @@ def test_netft_client_binds_the_interface_towards_the_sensor_never_the_wildcard(
     )
     from drake_us.hardware.netft import NetFtClient
 
-    client = make_wrench_source(FtDriverConfig(netft=NetFtDriverConfig(host="127.0.0.1")))
+    client = make_wrench_source(FtDriverConfig(netft=NetFtDriverConfig(host="127.0.0.1")),
+                                stale_after_s=0.05)
     assert client.local_address[0] == "127.0.0.1"
     with client:
         assert client._sock.getsockname()[0] == "127.0.0.1"

@@ -41,6 +41,7 @@ from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
 
 from drake_us.control.config import MpcConfig
 from drake_us.control.contact import ContactStiffnessEstimator
+from drake_us.geometry import quat_canonical
 
 FloatArray = NDArray[np.float64]
 
@@ -99,9 +100,7 @@ def _kron(A: FloatArray, B: FloatArray) -> FloatArray:
 def _rotation_log(R: FloatArray) -> FloatArray:
     """Rotation vector (axis·angle, rad) of a rotation matrix, angle in [0, π]."""
 
-    q = RotationMatrix(R).ToQuaternion().wxyz()
-    if q[0] < 0:
-        q = -q
+    q = quat_canonical(RotationMatrix(R).ToQuaternion().wxyz())
     s = np.linalg.norm(q[1:])
     if s < 1e-12:
         return 2.0 * q[1:]
