@@ -44,6 +44,14 @@ meshcat:
   show_image: true
   image_grid: 56
   html_path: ""
+  # the view opens on the probe and a scanner monitor (the live image, 0.36 m, beside the patient)
+  camera_on_probe: true
+  camera_offset_m: [0.9, -0.3, 0.4]
+  monitor: true
+  monitor_width_m: 0.36
+  monitor_offset_m: [0.0, 0.38, 0.2]
+  monitor_grid: 112
+  monitor_min_force_N: 2.0
 lcm_buses:
   default:
     lcm_url: "memq://"

@@ -134,6 +134,25 @@ class MeshcatConfig:
     #: The image is drawn as a vertex-coloured grid of this many cells per side.
     image_grid: int = 56
     html_path: str = ""
+    #: Open the view (live and the saved HTML) on the probe and the monitor: the camera is placed
+    #: when the station is built, looking at the midpoint of the probe face's start position and
+    #: the monitor's centre (the probe face alone without a monitor).
+    camera_on_probe: bool = True
+    #: Camera position minus that view centre (world frame, m).
+    camera_offset_m: list[float] = dc.field(default_factory=lambda: [0.9, -0.3, 0.4])
+    #: A scanner monitor: the live image drawn flat and large, fixed beside the patient, facing
+    #: the camera (besides the image plane in its true place under the probe).
+    monitor: bool = True
+    #: Monitor image side (m).
+    monitor_width_m: float = 0.36
+    #: Monitor centre minus the probe face's start position (world frame, m).
+    monitor_offset_m: list[float] = dc.field(default_factory=lambda: [0.0, 0.38, 0.2])
+    #: The monitor's image is a vertex-coloured grid of this many cells per side.
+    monitor_grid: int = 112
+    #: The monitor follows the image while the probe presses at least this normal force (N);
+    #: below it (lifting off, retracted) it keeps the last such image, like a scanner's freeze.
+    #: The renderer's images are fully coupled from about 2 N.
+    monitor_min_force_N: float = 2.0
 
 
 @dc.dataclass
@@ -213,8 +232,17 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
         for i, v in enumerate(vec):
             nonneg(f"ft_sensor.{key}[{i}]", v)
     positive("meshcat.publish_period_s", s.meshcat.publish_period_s)
-    if not 2 <= s.meshcat.image_grid <= 224:
-        raise bad("meshcat.image_grid", f"must be in 2..224, got {s.meshcat.image_grid}")
+    for key in ("image_grid", "monitor_grid"):
+        if not 2 <= getattr(s.meshcat, key) <= 224:
+            raise bad(f"meshcat.{key}", f"must be in 2..224, got {getattr(s.meshcat, key)}")
+    positive("meshcat.monitor_width_m", s.meshcat.monitor_width_m)
+    nonneg("meshcat.monitor_min_force_N", s.meshcat.monitor_min_force_N)
+    for key in ("camera_offset_m", "monitor_offset_m"):
+        vec = getattr(s.meshcat, key)
+        if len(vec) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vec):
+            raise bad(f"meshcat.{key}", f"expected 3 finite values (x y z, m), got {vec!r}")
+    if math.hypot(*s.meshcat.camera_offset_m) < 0.05:
+        raise bad("meshcat.camera_offset_m", "the camera must be at least 0.05 m from its target")
     if s.hardware is not None:
         try:
             validate_hardware_config(s.hardware, where="hardware")

@@ -1,11 +1,20 @@
 """Meshcat for the scan station: arm, probe, patient, contact forces, a triad for the commanded
-probe pose, and the current ultrasound image drawn in its true place (the imaging plane under the
-probe: P's x–z plane, lateral along +x_P, depth along +z_P from the face).
+probe pose, the current ultrasound image drawn in its true place (the imaging plane under the
+probe: P's x–z plane, lateral along +x_P, depth along +z_P from the face) and, large enough to
+read, on a scanner monitor: the same image drawn flat (``meshcat.monitor_width_m`` a side; depth
+down, lateral +x_P to the right), fixed beside the patient and facing the camera; lifted off (below
+``meshcat.monitor_min_force_N``) the monitor keeps the last image taken pressing.
+
+The camera opens on the probe and the monitor (``meshcat.camera_on_probe``): it is placed when the
+station is built, from the probe face's start position (the plant's default pose), with
+``Meshcat.SetCameraPose``; the camera's pose and target are part of the scene that
+``StaticHtml()`` saves, so the recorded file opens on the same view.
 
 Meshcat is always bound to localhost. Headless runs record the animation and save
 ``Meshcat.StaticHtml()`` (self-contained; opens offline) with ``save_recording``. The recording
 animates poses (arm, probe, image plane, triad); the image's pixels in the saved file are those of
-the last frame drawn (Meshcat records transforms, not mesh colours).
+the last frame drawn (Meshcat records transforms, not mesh colours): on the plane the last image
+(blank after the retract), on the monitor the last image taken pressing.
 """
 
 from __future__ import annotations
@@ -16,6 +25,7 @@ import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
+    Box,
     Cylinder,
     Meshcat,
     MeshcatParams,
@@ -33,6 +43,9 @@ from drake_us.geometry import to_drake_transform
 
 IMAGE_PATH = "ultrasound/image_plane"
 TRIAD_PATH = "ultrasound/commanded_probe"
+MONITOR_PATH = "ultrasound/monitor"
+#: The monitor's screen (the image mesh) under MONITOR_PATH; its bezel is MONITOR_PATH/bezel.
+MONITOR_SCREEN_PATH = f"{MONITOR_PATH}/screen"
 
 
 def make_meshcat(config=None) -> Meshcat:
@@ -118,6 +131,100 @@ class UltrasoundImageView(LeafSystem):
         self._meshcat.SetTransform(IMAGE_PATH, X_WP, context.get_time())
 
 
+def monitor_pixel_to_M(width_m: float):
+    """The monitor's pixel map: pixel (row, col) to its frame M (m), the image ``width_m`` a side.
+
+    M: x to the viewer's right (image columns, lateral), y up (rows run down: depth), z out of the
+    screen towards the viewer; the origin is the image's centre.
+    """
+
+    def pixel_to_M(rows, cols):
+        x = ((np.asarray(cols) + 0.5) / 224.0 - 0.5) * width_m
+        y = (0.5 - (np.asarray(rows) + 0.5) / 224.0) * width_m
+        return np.stack([x, y, np.zeros_like(x)], axis=-1)
+
+    return pixel_to_M
+
+
+def facing_rotation(toward_W) -> RotationMatrix:
+    """R_WM of a screen whose z (its normal) points along ``toward_W`` and whose y is as close to
+    world up (+z) as it can be (world +y when ``toward_W`` is vertical)."""
+    z = np.asarray(toward_W, dtype=np.float64)
+    norm = np.linalg.norm(z)
+    if not (np.isfinite(norm) and norm > 0):
+        raise ValueError(f"facing_rotation: direction must be a non-zero finite 3-vector, got {z}")
+    z = z / norm
+    up = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.99 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(up, z)
+    x /= np.linalg.norm(x)
+    return RotationMatrix(np.column_stack([x, np.cross(z, x), z]))
+
+
+def view_layout(p_WP0, config) -> tuple[np.ndarray, np.ndarray, RigidTransform | None]:
+    """Camera position, camera target and the monitor's pose X_WM (None without a monitor), all
+    in world (m), for the probe face's start position ``p_WP0`` and a ``MeshcatConfig``.
+
+    The monitor's centre is ``p_WP0 + monitor_offset_m``; the target is midway between the probe
+    face and the monitor (the probe face without a monitor); the camera is at
+    ``target + camera_offset_m``; the monitor faces the camera.
+    """
+    p = np.asarray(p_WP0, dtype=np.float64)
+    X_WM = None
+    target = p
+    if config.monitor:
+        centre = p + np.asarray(config.monitor_offset_m, dtype=np.float64)
+        target = 0.5 * (p + centre)
+    camera = target + np.asarray(config.camera_offset_m, dtype=np.float64)
+    if config.monitor:
+        X_WM = RigidTransform(facing_rotation(camera - centre), centre)
+    return camera, target, X_WM
+
+
+class UltrasoundMonitor(LeafSystem):
+    """Draws the ultrasound image flat on a scanner monitor at the fixed pose X_WM (publishes at
+    image rate). Inputs: ``image`` (ImageGrey8U), ``contact`` (3: the probe's normal force (N)
+    first, as the ultrasound probe's ``contact`` port). The monitor (screen and a dark bezel) is
+    placed in Meshcat when the system is made.
+
+    The screen follows the image while the probe presses at least ``min_force_N``; below it
+    (lifting off, retracted) it keeps the last such image, like a scanner's freeze (the first
+    image is drawn in any case). So the saved HTML, which keeps the last colours drawn, shows the
+    scan's last image and not the dim or blank ones of the retract.
+    """
+
+    def __init__(self, meshcat: Meshcat, X_WM: RigidTransform, width_m: float, grid: int,
+                 period_s: float, min_force_N: float = 2.0) -> None:
+        super().__init__()
+        self._meshcat = meshcat
+        self._min_force = float(min_force_N)
+        self._n = int(grid)
+        self._V, self._F = image_grid_mesh(self._n, monitor_pixel_to_M(width_m))
+        border = 0.04 * width_m
+        meshcat.SetTransform(MONITOR_PATH, X_WM)
+        meshcat.SetObject(f"{MONITOR_PATH}/bezel",
+                          Box(width_m + 2 * border, width_m + 2 * border, border),
+                          Rgba(0.08, 0.08, 0.09, 1.0))
+        meshcat.SetTransform(f"{MONITOR_PATH}/bezel", RigidTransform([0.0, 0.0, -0.6 * border]))
+        self._image = self.DeclareAbstractInputPort("image", _image_model())
+        self._contact = self.DeclareVectorInputPort("contact", 3)
+        self.DeclarePeriodicPublishEvent(period_s, 0.0, self._publish)
+        self.DeclareForcedPublishEvent(self._publish)
+
+    def _publish(self, context) -> None:
+        pressing = float(self._contact.Eval(context)[0]) >= self._min_force
+        if not pressing and self._meshcat.HasPath(MONITOR_SCREEN_PATH):
+            return  # frozen on the last image taken pressing
+        img = np.asarray(self._image.Eval(context).data)[:, :, 0]
+        self._meshcat.SetTriangleColorMesh(MONITOR_SCREEN_PATH, self._V, self._F,
+                                           image_vertex_colours(img, self._n))
+
+
+def probe_start_position(plant, frame_P) -> np.ndarray:
+    """p_WP (m) of the probe face in the plant's default configuration (the station's start)."""
+    context = plant.CreateDefaultContext()
+    return plant.CalcRelativeTransform(context, plant.world_frame(), frame_P).translation()
+
+
 def _image_model():
 
     return AbstractValue.Make(ImageGrey8U(224, 224))
@@ -175,11 +282,15 @@ def add_commanded_pose_sink(builder) -> None:
 
 def add_station_visualization(builder, plant, scene_graph, meshcat: Meshcat, config, frame_S,
                               frame_P, ultrasound_probe, renderer) -> None:
-    """Meshcat visualizer (illustration), contact forces, image plane and commanded-pose triad.
+    """Meshcat visualizer (illustration), contact forces, image plane, scanner monitor, camera on
+    the probe (``view_layout``) and commanded-pose triad.
 
     Exports ``probe.commanded_pose_S``. If ``config.html_path`` is set, recording starts here;
     call ``save_recording(meshcat, config.html_path)`` after the simulation.
     """
+    camera, target, X_WM = view_layout(probe_start_position(plant, frame_P), config)
+    if config.camera_on_probe:
+        meshcat.SetCameraPose(camera, target)
     MeshcatVisualizer.AddToBuilder(
         builder, scene_graph, meshcat,
         MeshcatVisualizerParams(role=Role.kIllustration, publish_period=config.publish_period_s),
@@ -201,6 +312,15 @@ def add_station_visualization(builder, plant, scene_graph, meshcat: Meshcat, con
         view.set_name("ultrasound_image_view")
         builder.Connect(ultrasound_probe.GetOutputPort("image"), view.GetInputPort("image"))
         builder.Connect(plant.get_body_poses_output_port(), view.GetInputPort("body_poses"))
+    if config.monitor:
+        monitor = builder.AddSystem(UltrasoundMonitor(
+            meshcat, X_WM, config.monitor_width_m, config.monitor_grid,
+            1.0 / ultrasound_probe.rate_hz, config.monitor_min_force_N,
+        ))
+        monitor.set_name("ultrasound_monitor")
+        builder.Connect(ultrasound_probe.GetOutputPort("image"), monitor.GetInputPort("image"))
+        builder.Connect(ultrasound_probe.GetOutputPort("contact"),
+                        monitor.GetInputPort("contact"))
     triad = builder.AddSystem(
         CommandedPoseTriad(meshcat, plant, frame_S, config.publish_period_s)
     )
