@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from drake_us.anatomy import Patient, Tissue, property_table
 from drake_us.ultrasound.probe import ProbeSpec
-from drake_us.ultrasound.speckle import _tile_c128, sample_field
+from drake_us.ultrasound.speckle import _tile_c128, sample_field_stacked
 
 #: Amplitude shown at 0 dB (full white) after gain.
 DISPLAY_REF = 6.0
@@ -240,14 +240,26 @@ class UltrasoundSimulator:
                             (k.capsule_inner, int(Tissue.KIDNEY_CORTEX))]
             self._paint += [(pyr, int(Tissue.KIDNEY_MEDULLA)) for pyr in k.pyramids]
             self._paint += [(k.sinus, int(Tissue.RENAL_SINUS))]
+        self._has_gas = Tissue.BOWEL_GAS in [t for _, t in self._paint] or bool(
+            np.any(lut == Tissue.BOWEL_GAS))
         if self._paint:
             self._ell_M = np.stack([e.R_SE / e.semi_axes_m[None, :] for e, _ in self._paint])
             self._ell_c = np.stack([e.centre_S for e, _ in self._paint])
             self._ell_cM = np.einsum("ej,ejk->ek", self._ell_c, self._ell_M)
-            self._ell_t = [np.uint8(t) for _, t in self._paint]
-            starts = [i for i in range(len(self._paint))
-                      if i == 0 or self._paint[i][1] != self._paint[i - 1][1]]
-            self._groups = list(zip(starts, starts[1:] + [len(self._paint)]))
+            # Painting by bits: ellipsoid e owns bit e of a per-sample word; the highest set bit
+            # (the exponent of the word converted to float, exact up to 24 / 53 bits) is the
+            # last painter.
+            n_ell = len(self._paint)
+            if n_ell > 53:
+                raise UltrasoundError(f"UltrasoundSimulator: at most 53 organ ellipsoids are "
+                                      f"supported, the patient has {n_ell}")
+            wide = n_ell > 24
+            self._word = ((np.uint64, np.float64, np.int64, 52, 1023) if wide
+                          else (np.uint32, np.float32, np.int32, 23, 127))
+            self._ell_bit = np.left_shift(1, np.arange(n_ell)).astype(self._word[0])
+            bias = self._word[4]
+            self._exp_tissue = np.zeros(2048 if wide else 256, dtype=np.uint8)  # exponent -> tissue
+            self._exp_tissue[bias:bias + n_ell] = [t for _, t in self._paint]
         ex, ez = pr.element_positions_P[:, 0], pr.element_positions_P[:, 2]
         dx, dz = pr.line_directions_P[:, 0], pr.line_directions_P[:, 2]
         zero, one = np.zeros_like(ex), np.ones_like(ex)
@@ -255,8 +267,8 @@ class UltrasoundSimulator:
         self._basis_a = np.stack([dx * dx, 2 * dx * dz, dz * dz, zero, zero, zero])
         self._basis_b = np.stack([ex * dx, ex * dz + ez * dx, ez * dz, dx, dz, zero])
         self._basis_c = np.stack([ex * ex, 2 * ex * ez, ez * ez, 2 * ex, 2 * ez, one])
-        self._sidx = np.arange(self._S, dtype=np.int32)[None, :]
         self._row_base = np.arange(self._L, dtype=np.int32)[:, None]
+        self._noise_iq = np.ascontiguousarray(np.moveaxis(self._noise, 0, -1))  # [L, S, 2]
         if patient.ribs:
             self._rib_lo = np.float32(min(r.depth_m - r.half_depth_m for r in patient.ribs))
             self._rib_hi = np.float32(max(r.depth_m + r.half_depth_m for r in patient.ribs))
@@ -316,8 +328,8 @@ class UltrasoundSimulator:
 
         def frames(n0: int, n1: int) -> None:
             for n in range(n0, n1):
-                x, y, z, d, labels, K = self._frame_labels(R_SP[n], origin[n], u_line[n])
-                env = self._frame_envelope(x, y, z, labels, coupling[n], d, K)
+                p, d, labels, K = self._frame_labels(R_SP[n], origin[n], u_line[n])
+                env = self._frame_envelope(p, labels, coupling[n], d, K)
                 if keep_polar:
                     env_all[n] = env
                     lab_all[n] = labels
@@ -366,67 +378,90 @@ class UltrasoundSimulator:
         origin[:, 2] += self.patient.indentation_m(f)
         origin = origin.astype(np.float32)
         _, u_line = self._contact(R_SP, origin, f)
-        x, y, z, _, labels, _ = self._frame_labels(R_SP[0], origin[0], u_line[0])
-        return np.stack([x, y, z], axis=-1), labels
+        p, _, labels, _ = self._frame_labels(R_SP[0], origin[0], u_line[0])
+        return np.ascontiguousarray(np.moveaxis(p, 0, -1)), labels
 
     def _frame_labels(self, R: NDArray[np.float32], o: NDArray[np.float32],
                       u: NDArray[np.float64]
-                      ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, int]:
-        """Undeformed sample positions (x, y, z each ``[L, S]``), their depth, labels, and the
-        number K of leading samples per line that can lie in the wall."""
+                      ) -> tuple[NDArray, NDArray, NDArray[np.uint8], int]:
+        """Undeformed sample positions ``p [3, L, S]`` (x, y, z stacked, m), their depth below
+        the skin ``[L, S]``, the labels, and the number K of leading samples per line that can
+        lie in the wall. Returns ``(p, d, labels, K)``."""
         pat = self.patient
-        gx, gz = self._gx, self._gz
-        x = gx * R[0, 0] + gz * R[0, 2] + o[0]
-        y = gx * R[1, 0] + gz * R[1, 2] + o[1]
-        z = gx * R[2, 0] + gz * R[2, 2] + o[2]
+        # p[i] = gx R[i, 0] + gz R[i, 2] + o[i] for the three S axes at once (float32).
+        p = self._gx[None] * R[:, 0, None, None]
+        p += self._gz[None] * R[:, 2, None, None]
+        p += o[:, None, None]
+        y, z = p[1], p[2]
         Rt = self._Rt
         w = Rt - z
-        rho = np.sqrt(y * y + w * w)
+        rho = y * y
+        rho += w * w
+        np.sqrt(rho, out=rho)
         d = Rt - rho
-        # Beyond the torso axis plane the cylinder model does not apply: treat as deep.
-        np.maximum(d, (z - Rt) * np.float32(1e3), out=d)
+        # Beyond the torso axis plane the cylinder model does not apply: treat as deep. (Short
+        # of that plane (z - Rt) 1e3 < -1 m is below any depth, so the test is skipped.)
+        if z.max() > Rt - np.float32(1e-3):
+            np.maximum(d, (z - Rt) * np.float32(1e3), out=d)
         # Undo the wall compression on the prefix of samples that can be inside the wall.
         reach = self._wall + np.float32(max(float(np.max(u)), 0.0) + 1e-4)
         shallow = np.flatnonzero((d < reach).any(axis=0))
-        if shallow.size:
-            K = int(shallow[-1]) + 1
-            dp = d[:, :K]
-            uu = u.astype(np.float32)[:, None]
-            moved = self._bdry[None, :] + uu * self._phi_b[None, :]  # [L, n+1]
-            k = np.zeros(dp.shape, dtype=np.uint8)
-            for i in range(moved.shape[1]):
-                k += dp >= moved[:, i:i + 1]
-            A = -uu * self._seg_phi[None, :] + uu * self._seg_slope[None, :] * self._seg_b[None, :]
-            B = np.float32(1.0) + uu * self._seg_slope[None, :]
-            # Row-wise gather of the segment constants as one flat take.
-            flat_k = k.astype(np.int32)
-            flat_k += self._row_base[:, :1] * A.shape[1]
-            dref = np.take(A.reshape(-1), flat_k)
-            dref += dp
-            dref /= np.take(B.reshape(-1), flat_k)
-            sc = (Rt - dref) / np.maximum(rho[:, :K], np.float32(1e-6))
-            y[:, :K] *= sc
-            z[:, :K] = Rt - w[:, :K] * sc
-            d[:, :K] = dref
-        else:
-            K = 0
-        li = (d * self._lut_scale + self._lut_offset).astype(np.int32)
-        np.clip(li, 0, self._fine_lut.size - 1, out=li)
-        labels = np.take(self._fine_lut, li)
+        K = int(shallow[-1]) + 1 if shallow.size else 0
+        if K:
+            self._invert_wall(p, w, rho, d, u, K)
+        f = d * self._lut_scale
+        f += self._lut_offset
+        np.clip(f, 0, self._fine_lut.size - 1, out=f)
+        labels = np.take(self._fine_lut, f.astype(np.intp))
         # Organs lie below the wall, where deformed and undeformed positions coincide: each scan
         # line meets each ellipsoid on an interval found analytically (see _paint_all).
         self._paint_all(R, o, labels)
         if pat.ribs and K:
-            self._frame_ribs(x[:, :K], y[:, :K], z[:, :K], d[:, :K], labels[:, :K])
-        return x, y, z, d, labels, K
+            self._frame_ribs(p, d, labels, K)
+        return p, d, labels, K
+
+    def _invert_wall(self, p: NDArray, w: NDArray, rho: NDArray, d: NDArray,
+                     u: NDArray[np.float64], K: int) -> None:
+        """Maps the first K samples of each line to their undeformed positions (in place).
+
+        A point at undeformed depth ``d0`` in segment ``k`` of the wall sits at
+        ``d = (d0 (1 + u s_k) - u (phi_k - s_k b_k))`` under the line's surface displacement
+        ``u``; the segment of a deformed depth is found against the moved boundaries.
+        """
+        Rt = self._Rt
+        dp = d[:, :K]
+        uu = u.astype(np.float32)[:, None]
+        moved = self._bdry[None, :] + uu * self._phi_b[None, :]  # [L, n+1]
+        k = np.zeros(dp.shape, dtype=np.uint8)
+        ge = np.empty(dp.shape, dtype=bool)
+        for i in range(moved.shape[1]):
+            np.greater_equal(dp, moved[:, i:i + 1], out=ge)
+            k += ge
+        A = -uu * self._seg_phi[None, :] + uu * self._seg_slope[None, :] * self._seg_b[None, :]
+        B = np.float32(1.0) + uu * self._seg_slope[None, :]
+        # Row-wise gather of the segment constants as one flat take.
+        flat_k = k.astype(np.intp)
+        flat_k += self._row_base * A.shape[1]
+        dref = np.take(A.reshape(-1), flat_k)
+        dref += dp
+        dref /= np.take(B.reshape(-1), flat_k)
+        rk = rho[:, :K]
+        sc = Rt - dref
+        sc /= rk if rk.min() >= np.float32(1e-6) else np.maximum(rk, np.float32(1e-6))
+        p[1, :, :K] *= sc
+        sc *= w[:, :K]
+        np.subtract(Rt, sc, out=p[2, :, :K])
+        d[:, :K] = dref
 
     def _paint_all(self, R: NDArray, o: NDArray, labels: NDArray[np.uint8]) -> None:
         """Paints every organ ellipsoid (in order) into ``labels`` for probe pose ``(R, o)``.
 
         Organs lie below the wall, where deformed and undeformed positions coincide, so each scan
         line ``p(t) = o + R (e_j + t d_j)`` meets ellipsoid ``|(p - c) M| <= 1`` on an interval of
-        ``t`` given by a quadratic: all ellipsoids x lines are solved at once, and each ellipsoid
-        paints its sample-index intervals on the window of lines it touches.
+        ``t`` given by a quadratic: all ellipsoids x lines are solved at once. Ellipsoid ``e``
+        toggles bit ``e`` of a per-sample word at the ends of its intervals; a running XOR along
+        each line gives the set of ellipsoids covering a sample and its highest bit (read from
+        the word's float exponent) the last one painted, whose tissue wins.
         """
         if not self._paint:
             return
@@ -450,51 +485,55 @@ class UltrasoundSimulator:
         k1 = np.floor((-b + root) / a * inv_dz - 0.5)
         S = self._S
         valid = (disc > 0) & (k1 >= 0) & (k0 <= S - 1) & (k0 <= k1)
-        k0 = np.clip(k0, 0, S - 1).astype(np.int32)
-        k1 = np.clip(k1, 0, S - 1).astype(np.int32)
-        k0[~valid] = S
-        k1[~valid] = -1
-        sidx = self._sidx
-        any_line = valid.any(axis=1)
-        # Consecutive ellipsoids of one tissue (the pyramids, the gas pockets) paint as a group.
-        for g0, g1 in self._groups:
-            hit = np.flatnonzero(any_line[g0:g1]) + g0
-            if hit.size == 0:
-                continue
-            lines = np.flatnonzero(valid[hit].any(axis=0))
-            la, lb = int(lines[0]), int(lines[-1]) + 1
-            sa, sb = int(k0[hit, la:lb].min()), int(k1[hit, la:lb].max()) + 1
-            win = sidx[:, sa:sb]
-            if hit.size == 1:
-                e = int(hit[0])
-                mask = win >= k0[e, la:lb, None]
-                mask &= win <= k1[e, la:lb, None]
-            else:
-                m3 = win[None] >= k0[hit, la:lb, None]
-                m3 &= win[None] <= k1[hit, la:lb, None]
-                mask = m3.any(axis=0)
-            np.putmask(labels[la:lb, sa:sb], mask, self._ell_t[g0])
-
-    def _frame_ribs(self, x: NDArray, y: NDArray, z: NDArray, d: NDArray,
-                    labels: NDArray[np.uint8]) -> None:
-        pat = self.patient
-        sel = (d >= self._rib_lo) & (d <= self._rib_hi)
-        if not sel.any():
+        e_idx, l_idx = np.nonzero(valid)
+        if e_idx.size == 0:
             return
+        k0 = np.clip(k0[e_idx, l_idx], 0, S - 1).astype(np.intp)
+        k1 = np.clip(k1[e_idx, l_idx], 0, S - 1).astype(np.intp) + 1
+        la, lb = int(l_idx.min()), int(l_idx.max()) + 1
+        sa, sb = int(k0.min()), int(k1.max())
+        W = sb - sa + 1
+        word, flt, sint, shift, _ = self._word
+        words = np.zeros((lb - la, W), dtype=word)
+        row = (l_idx - la) * W - sa
+        bits = self._ell_bit[e_idx]
+        # Start and end of one ellipsoid's interval never coincide and ellipsoids own distinct
+        # bits, so XOR-accumulating the events is exact even where they share a sample.
+        np.bitwise_xor.at(words.reshape(-1), np.concatenate([row + k0, row + k1]),
+                          np.concatenate([bits, bits]))
+        np.bitwise_xor.accumulate(words, axis=1, out=words)
+        cover = words[:, :-1]
+        top = cover.astype(flt).view(sint) >> shift
+        if word is np.uint32:
+            top = top.astype(np.uint8)
+            painted = cv2.LUT(top, self._exp_tissue)
+        else:
+            painted = np.take(self._exp_tissue, top)
+        win = labels[la:lb, sa:sb]
+        np.copyto(win, painted, where=top != 0)
+
+    def _frame_ribs(self, p: NDArray, d: NDArray, labels: NDArray[np.uint8], K: int) -> None:
+        dk = d[:, :K]
+        sel = dk >= self._rib_lo
+        sel &= dk <= self._rib_hi
+        rows, cols = np.nonzero(sel)
+        if rows.size == 0:
+            return
+        flat = rows * self._S
+        flat += cols
         Rt = self._Rt
-        xs, ds = x[sel], d[sel]
-        s = Rt * np.arctan2(y[sel], Rt - z[sel])
+        xs, ys, zs = (np.take(p[i], flat) for i in range(3))
+        ds = np.take(d, flat)
+        s = Rt * np.arctan2(ys, Rt - zs)
         hit = np.zeros(xs.shape, dtype=bool)
-        for r in pat.ribs:
+        for r in self.patient.ribs:
             ex = (xs - np.float32(r.x0_m) - s * np.float32(np.tan(r.angle_rad))) * np.float32(
                 np.cos(r.angle_rad) / r.half_width_m)
             ed = (ds - np.float32(r.depth_m)) * np.float32(1.0 / r.half_depth_m)
             hit |= ex * ex + ed * ed <= 1.0
-        sub = labels[sel]
-        sub[hit] = Tissue.RIB
-        labels[sel] = sub
+        labels.reshape(-1)[flat[hit]] = Tissue.RIB
 
-    def _frame_envelope(self, x: NDArray, y: NDArray, z: NDArray, labels: NDArray[np.uint8],
+    def _frame_envelope(self, p: NDArray, labels: NDArray[np.uint8],
                         coupling: NDArray[np.float32], d: NDArray | None = None,
                         K: int | None = None) -> NDArray[np.float32]:
         """Echo envelope ``[L, S]`` (before TGC) of one frame from its sample positions/labels."""
@@ -504,7 +543,8 @@ class UltrasoundSimulator:
         # Round-trip loss per sample in log amplitude (attenuation -2 alpha dz plus, at
         # interfaces, log(1 - r²)); a sample's echo sees the interfaces before it and half of
         # its own cell.
-        loss = cv2.LUT(labels, self._lut_loss)
+        loss0 = cv2.LUT(labels, self._lut_loss)
+        loss = loss0.copy()
         # Interfaces (label changes along a line) are sparse: the specular terms are computed
         # only there, with flat indices ``fi`` of the sample just past each interface.
         S = self._S
@@ -531,41 +571,40 @@ class UltrasoundSimulator:
         # a neper over a whole frame, far below a display grey level).
         integ = cv2.integral(loss, sdepth=cv2.CV_32F)
         cum = integ[1:, 1:] - integ[:-1, 1:]
-        cum = cv2.scaleAdd(cv2.LUT(labels, self._lut_loss), -0.5, cum)  # + alpha dz
+        cum = cv2.scaleAdd(loss0, -0.5, cum)  # + alpha dz
         if j.size:
             cum.reshape(-1)[fi] -= log_t
         gain = cv2.exp(cum)
         gain *= coupling[:, None]
-        field = sample_field(x, y, z, self.patient.seed)
+        field = sample_field_stacked(p, self.patient.seed)
         # Diffuse amplitude: backscatter times the log-normal texture exp(sig n - sig²) (unit
         # mean square), as one exponential.
         a = sig * field[..., 2]
         a += log_amp
         if d is not None:
-            self._add_layer_texture(a, labels, x, d, K)
+            self._add_layer_texture(a, labels, p[0], d, K)
         a = cv2.exp(a)
         a *= gain
-        re = a * field[..., 0]
-        im = a * field[..., 1]
+        # In-phase and quadrature parts interleaved [L, S, 2]: one filter call does both.
+        iq = np.empty((self._L, S, 2), dtype=np.float32)
+        np.multiply(a, field[..., 0], out=iq[..., 0])
+        np.multiply(a, field[..., 1], out=iq[..., 1])
+        re = iq[..., 0]
         if j.size:
-            re.reshape(-1)[fi] += spec * np.take(gain.reshape(-1), fi)
+            iq.reshape(-1, 2)[fi, 0] += spec * np.take(gain.reshape(-1), fi)
         # Lens/matching-layer ring-down: a bright band just under the face on coupled lines
         # (an artefact of the probe, so it stays with the frame, not the tissue).
         kr = self._ring.size
         re[:, :kr] += self._ring[None, :] * coupling[:, None]
-        self._add_gas_reverb(labels[None], field[None], gain[None], re[None], im[None])
-        fr = cv2.sepFilter2D(re, cv2.CV_32F, self._k_ax, self._k_lat,
-                             borderType=cv2.BORDER_REFLECT_101)
-        fi = cv2.sepFilter2D(im, cv2.CV_32F, self._k_ax, self._k_lat,
-                             borderType=cv2.BORDER_REFLECT_101)
-        fr += self._noise[0]
-        fi += self._noise[1]
+        self._add_gas_reverb(labels, field, gain, iq)
+        f = cv2.sepFilter2D(iq, cv2.CV_32F, self._k_ax, self._k_lat,
+                            borderType=cv2.BORDER_REFLECT_101)
+        f += self._noise_iq
         # Envelope |fr + i fi| with numpy: cv2.magnitude is not bitwise repeatable (its first
         # element depends on buffer alignment), which made identical renders differ by an ulp.
-        fr *= fr
-        fi *= fi
-        fr += fi
-        return np.sqrt(fr, out=fr)
+        f *= f
+        env = f[..., 0] + f[..., 1]
+        return np.sqrt(env, out=env)
 
     # ------------------------------------------------------------------ pieces
 
@@ -655,23 +694,23 @@ class UltrasoundSimulator:
         return int(inside[-1]) + 1 if inside.size else 0
 
     def _add_gas_reverb(self, labels: NDArray[np.uint8], field: NDArray[np.float32],
-                        gain: NDArray[np.float32], re: NDArray[np.float32],
-                        im: NDArray[np.float32]) -> None:
+                        gain: NDArray[np.float32], iq: NDArray[np.float32]) -> None:
         """Adds a decaying reverberation tail below the first gas hit of each line (in place)."""
+        if not self._has_gas:
+            return
         is_gas = labels == Tissue.BOWEL_GAS
         hit = is_gas.any(axis=-1)
         if not hit.any():
             return
-        n_idx, l_idx = np.nonzero(hit)
-        first = np.argmax(is_gas[n_idx, l_idx], axis=-1)
-        g0 = gain[n_idx, l_idx, first]
+        l_idx = np.flatnonzero(hit)
+        first = np.argmax(is_gas[l_idx], axis=-1)
+        g0 = gain[l_idx, first]
         k = np.arange(self._S)[None, :] - first[:, None]
         tail = np.where(k > 0, np.exp(-k * (float(self._ds) / REVERB_LENGTH_M)), 0.0)
         # Ring-down: bright bands every ~2 mm, modulated by the tissue-attached field.
         ring = 0.6 + 0.4 * np.cos(2 * np.pi * k * float(self._ds) / 0.002)
         t = (REVERB_AMPLITUDE * g0[:, None] * tail * ring).astype(np.float32)
-        re[n_idx, l_idx] += t * field[n_idx, l_idx, :, 0]
-        im[n_idx, l_idx] += t * field[n_idx, l_idx, :, 1]
+        iq[l_idx] += t[..., None] * field[l_idx, :, :2]
 
 
 def kidney_fraction(labels: ArrayLike) -> float | NDArray[np.float64]:

@@ -57,34 +57,66 @@ def _tile_c128() -> NDArray[np.complex128]:
 
 # Cells are counted from far below any patient coordinate so that truncation equals floor.
 _OFFSET_CELLS = np.float32(1 << 16)
+# Multiplicative hash constants of the block index (x, y, z), and the final mixing multiplier.
+_HASH = np.array([73856093, 19349663, 83492791], dtype=np.uint32)
+_MIX = np.uint32(0x9E3779B1)
+# After ``h >> 17`` the three block offsets (bits 27-31, 22-26, 17-21 of h) sit exactly where
+# the x, y and z cell indices sit in the flat tile index (bits 10-14, 5-9, 0-4).
+_HASH_SHIFT = 3 * TILE_BITS + 2
+_FIELD_SHIFT = np.array([2 * TILE_BITS, TILE_BITS, 0], dtype=np.uint32)
+_FIELD_MASK = np.array([_MASK << 2 * TILE_BITS, _MASK << TILE_BITS, _MASK], dtype=np.uint32)
 
 
-def tile_index(x: NDArray, y: NDArray, z: NDArray, seed: int) -> NDArray[np.int64]:
-    """Flat tile row of points with S coordinates ``x, y, z`` (m, same shapes) for ``seed``."""
+def _seed_hash(seed: int) -> np.uint32:
+    return np.uint32((int(seed) * 2654435761) & 0xFFFFFFFF)
+
+
+def tile_index_stacked(p: NDArray[np.float32], seed: int) -> NDArray[np.intp]:
+    """Flat tile rows ``[...]`` of points given as stacked S coordinates ``p [3, ...]`` (m).
+
+    Same values as ``tile_index(p[0], p[1], p[2], seed)`` (tested), with a third of the calls:
+    the block hash's three offsets are added to the cell indices in their final bit positions.
+    """
     inv = np.float32(1.0 / CELL_M)
-    ix = (np.asarray(x, dtype=np.float32) * inv + _OFFSET_CELLS).astype(np.uint32)
-    iy = (np.asarray(y, dtype=np.float32) * inv + _OFFSET_CELLS).astype(np.uint32)
-    iz = (np.asarray(z, dtype=np.float32) * inv + _OFFSET_CELLS).astype(np.uint32)
-    # Multiplicative hash of the block index; its top bits are well mixed and give the offsets.
-    h = (ix >> TILE_BITS) * np.uint32(73856093)
-    h ^= (iy >> TILE_BITS) * np.uint32(19349663)
-    h ^= (iz >> TILE_BITS) * np.uint32(83492791)
-    h ^= np.uint32((int(seed) * 2654435761) & 0xFFFFFFFF)
-    h *= np.uint32(0x9E3779B1)
-    ix += h >> 27
-    iy += h >> 22
-    iz += h >> 17
-    ix &= _MASK
-    iy &= _MASK
-    iz &= _MASK
-    ix <<= 2 * TILE_BITS
-    iy <<= TILE_BITS
-    ix |= iy
-    ix |= iz
-    return ix.astype(np.intp)
+    shape = (3,) + (1,) * (p.ndim - 1)
+    c = p * inv
+    c += _OFFSET_CELLS
+    c = c.astype(np.uint32)
+    b = c >> TILE_BITS
+    b *= _HASH.reshape(shape)
+    h = b[0]
+    h ^= b[1]
+    h ^= b[2]
+    h ^= _seed_hash(seed)
+    h *= _MIX
+    h >>= _HASH_SHIFT
+    c <<= _FIELD_SHIFT.reshape(shape)
+    c += h
+    c &= _FIELD_MASK.reshape(shape)
+    idx = c[0].astype(np.intp)
+    idx |= c[1]
+    idx |= c[2]
+    return idx
+
+
+def tile_index(x: NDArray, y: NDArray, z: NDArray, seed: int) -> NDArray[np.intp]:
+    """Flat tile row of points with S coordinates ``x, y, z`` (m, same shapes) for ``seed``.
+
+    The cell ``(ix, iy, iz) = floor(p / CELL_M)`` lies in block ``(ix, iy, iz) >> TILE_BITS``; the
+    block's hash ``h = ((bx A) ^ (by B) ^ (bz C) ^ hash(seed)) * M`` (uint32) shifts the cell
+    within the tile by ``(h >> 27, h >> 22, h >> 17)`` modulo ``TILE`` on each axis.
+    """
+    p = np.stack([np.asarray(a, dtype=np.float32) for a in (x, y, z)])
+    return tile_index_stacked(p, seed)
 
 
 def sample_field(x: NDArray, y: NDArray, z: NDArray, seed: int) -> NDArray[np.float32]:
     """Field values at points (S coordinates, m): ``[..., 4]`` = (re, im, texture, 0)."""
     idx = tile_index(x, y, z, seed)
+    return np.take(_tile_c128(), idx).view(np.float32).reshape(idx.shape + (4,))
+
+
+def sample_field_stacked(p: NDArray[np.float32], seed: int) -> NDArray[np.float32]:
+    """``sample_field`` of points given as stacked coordinates ``p [3, ...]`` (m)."""
+    idx = tile_index_stacked(p, seed)
     return np.take(_tile_c128(), idx).view(np.float32).reshape(idx.shape + (4,))
