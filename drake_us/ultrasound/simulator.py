@@ -24,6 +24,7 @@ Amplitudes are relative; the display maps amplitude ``DISPLAY_REF`` to 0 dB (whi
 from __future__ import annotations
 
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -33,7 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from drake_us.anatomy import Patient, Tissue, property_table
 from drake_us.ultrasound.probe import ProbeSpec
-from drake_us.ultrasound.speckle import _tile_c128, sample_field_stacked
+from drake_us.ultrasound.speckle import _tile_c128, tile_index_stacked
 
 #: Amplitude shown at 0 dB (full white) after gain.
 DISPLAY_REF = 6.0
@@ -93,24 +94,28 @@ def _layer_texture_table() -> NDArray[np.float32]:
     return t.astype(np.float32).reshape(-1)
 
 
+# Rotation matrix of a unit quaternion, entry by entry: base + coef * (q_a q_b + sign q_c q_d), the
+# usual formula (e.g. m00 = 1 - 2 (y² + z²), m01 = 2 (x y - w z)) with (w, x, y, z) = 0..3.
+_ROT_AB = np.array([[2, 2], [1, 2], [1, 3], [1, 2], [1, 1], [2, 3], [1, 3], [2, 3], [1, 1]])
+_ROT_CD = np.array([[3, 3], [0, 3], [0, 2], [0, 3], [3, 3], [0, 1], [0, 2], [0, 1], [2, 2]])
+_ROT_SIGN = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
+_ROT_BASE = np.array([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
+_ROT_COEF = np.array([-2.0, 2.0, 2.0, 2.0, -2.0, 2.0, 2.0, 2.0, -2.0])
+
+
 def _rotation_matrices(q: NDArray[np.float64]) -> NDArray[np.float32]:
     """float32 rotation matrices ``[N, 3, 3]`` of unit (w, x, y, z) quaternions ``[N, 4]``.
 
     Same formula as ``drake_us.geometry.quat_to_matrix`` without its validation (the inputs are
-    checked and normalised by ``_check_batch``); used on the hot path.
+    checked and normalised by ``_check_batch``); used on the hot path, all nine entries at once.
     """
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    m = np.empty((q.shape[0], 3, 3))
-    m[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    m[:, 0, 1] = 2 * (x * y - w * z)
-    m[:, 0, 2] = 2 * (x * z + w * y)
-    m[:, 1, 0] = 2 * (x * y + w * z)
-    m[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    m[:, 1, 2] = 2 * (y * z - w * x)
-    m[:, 2, 0] = 2 * (x * z - w * y)
-    m[:, 2, 1] = 2 * (y * z + w * x)
-    m[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return m.astype(np.float32)
+    ab = q[:, _ROT_AB[:, 0]] * q[:, _ROT_AB[:, 1]]
+    cd = q[:, _ROT_CD[:, 0]] * q[:, _ROT_CD[:, 1]]
+    cd *= _ROT_SIGN
+    ab += cd
+    ab *= _ROT_COEF
+    ab += _ROT_BASE
+    return ab.astype(np.float32).reshape(-1, 3, 3)
 
 
 def _gauss_kernel(sigma: float) -> NDArray[np.float32]:
@@ -121,6 +126,31 @@ def _gauss_kernel(sigma: float) -> NDArray[np.float32]:
     x = np.arange(-half, half + 1, dtype=np.float64)
     k = np.exp(-0.5 * (x / sigma) ** 2)
     return (k / np.sqrt(np.sum(k**2))).astype(np.float32)
+
+
+class _FrameBuffers:
+    """Preallocated arrays for one frame on the polar grid, one set per rendering thread.
+
+    Reused frame after frame, they keep the hot loop free of large allocations: allocating and
+    freeing a frame's megabytes of temporaries made the C allocator return the memory to the
+    system and page-fault it back in on the next frame (hundreds of page faults per frame).
+    """
+
+    def __init__(self, L: int, S: int) -> None:
+        def f32(*shape: int) -> NDArray[np.float32]:
+            return np.empty(shape, dtype=np.float32)
+
+        self.p, self.p_tmp = f32(3, L, S), f32(3, L, S)  # positions; scratch (hash)
+        self.cells = np.empty((3, L, S), dtype=np.uint32)
+        self.idx = np.empty((L, S), dtype=np.intp)  # tile rows, then layer-LUT bins
+        self.field = np.empty((L, S), dtype=np.complex128)  # (re, im, texture, 0)
+        (self.w, self.rho, self.d, self.tmp, self.Z, self.sig, self.log_amp, self.loss0,
+         self.loss, self.sobel, self.cum, self.a, self.env) = (f32(L, S) for _ in range(13))
+        self.integ = f32(L + 1, S + 1)
+        self.iq, self.psf = f32(L, S, 2), f32(L, S, 2)
+        self.labels = np.empty((L, S), dtype=np.uint8)
+        self.gray = np.empty((L, S), dtype=np.uint8)
+        self.mask = np.empty((L, S), dtype=bool)
 
 
 class UltrasoundSimulator:
@@ -148,6 +178,7 @@ class UltrasoundSimulator:
         #: Worker threads ``render_batch`` splits a batch over (1 = no threads).
         self.threads = threads
         self._pool: ThreadPoolExecutor | None = None
+        self._local = threading.local()  # per-thread frame buffers
         _tile_c128()  # build the shared scatterer tile now, not concurrently in worker threads
         if not isinstance(self.probe, ProbeSpec):
             raise UltrasoundError("UltrasoundSimulator: probe must be a ProbeSpec")
@@ -174,6 +205,10 @@ class UltrasoundSimulator:
         rng = np.random.default_rng(patient.seed + 1)
         self._noise = (rng.normal(size=(2, self._L, self._S)) * (pr.noise_level / np.sqrt(2))
                        ).astype(np.float32)
+        # The compression law's constants (Patient.indentation_m; properties recomputed per call).
+        self._stiffness = patient.contact_stiffness_n_per_m
+        self._max_indent = patient.max_indentation_m
+        self._cos60, self._cos80 = np.cos(np.radians(60.0)), np.cos(np.radians(80.0))
         self._sag = (pr.radius_m * (1.0 - np.cos(pr.line_angles_rad))).astype(np.float64)
         # Compression profile phi(d) = 1 - C(d)/C(h) on the wall layers: a point at undeformed
         # depth d sits at d + u phi(d) under a local surface displacement u (1 at the skin, 0 at
@@ -264,14 +299,21 @@ class UltrasoundSimulator:
         dx, dz = pr.line_directions_P[:, 0], pr.line_directions_P[:, 2]
         zero, one = np.zeros_like(ex), np.ones_like(ex)
         # Per-line bases for |u1|², u0·u1, |u0|² against (q00, q02, q22, l0, l2, |v|²).
-        self._basis_a = np.stack([dx * dx, 2 * dx * dz, dz * dz, zero, zero, zero])
-        self._basis_b = np.stack([ex * dx, ex * dz + ez * dx, ez * dz, dx, dz, zero])
-        self._basis_c = np.stack([ex * ex, 2 * ex * ez, ez * ez, 2 * ex, 2 * ez, one])
-        self._row_base = np.arange(self._L, dtype=np.int32)[:, None]
+        basis_a = np.stack([dx * dx, 2 * dx * dz, dz * dz, zero, zero, zero])
+        basis_b = np.stack([ex * dx, ex * dz + ez * dx, ez * dz, dx, dz, zero])
+        basis_c = np.stack([ex * ex, 2 * ex * ez, ez * ez, 2 * ex, 2 * ez, one])
+        self._basis_abc = np.concatenate([basis_a, basis_b, basis_c], axis=1)  # [6, 3 L]
+        self._gram_pick = np.array([0, 1, 4, 2, 5, 8])
+        # Flat offsets of each line's row in the [L, n+2] wall-segment tables.
+        self._row_off = (np.arange(self._L) * self._seg_phi.size).astype(np.intp)[:, None]
         self._noise_iq = np.ascontiguousarray(np.moveaxis(self._noise, 0, -1))  # [L, S, 2]
         if patient.ribs:
             self._rib_lo = np.float32(min(r.depth_m - r.half_depth_m for r in patient.ribs))
             self._rib_hi = np.float32(max(r.depth_m + r.half_depth_m for r in patient.ribs))
+            col = [[r.x0_m, np.tan(r.angle_rad), np.cos(r.angle_rad) / r.half_width_m,
+                    r.depth_m, 1.0 / r.half_depth_m] for r in patient.ribs]
+            (self._rib_x0, self._rib_tan, self._rib_cx, self._rib_d, self._rib_cd) = (
+                np.array(c, dtype=np.float32)[:, None] for c in zip(*col))
 
     # ------------------------------------------------------------------ public API
 
@@ -305,7 +347,7 @@ class UltrasoundSimulator:
         pr = self.probe
         N, L, S = q.shape[0], self._L, self._S
         R_SP = _rotation_matrices(q)
-        delta = np.asarray(self.patient.indentation_m(f), dtype=np.float64).reshape(N)
+        delta = self._indentation(f)
         origin = p.copy()
         origin[:, 2] += delta
         origin = origin.astype(np.float32)
@@ -327,24 +369,25 @@ class UltrasoundSimulator:
         floor = float(10.0 ** (-pr.dynamic_range_db / 20.0))
 
         def frames(n0: int, n1: int) -> None:
+            ws = self._buffers()
             for n in range(n0, n1):
-                p, d, labels, K = self._frame_labels(R_SP[n], origin[n], u_line[n])
-                env = self._frame_envelope(p, labels, coupling[n], d, K)
+                p, d, labels, K = self._frame_labels(R_SP[n], origin[n], u_line[n], ws)
+                env = self._frame_envelope(p, labels, coupling[n], d, K, ws)
                 if keep_polar:
                     env_all[n] = env
                     lab_all[n] = labels
                 # Clamp at the display floor so the affine map to gray levels is >= 0, then a
                 # saturating conversion to uint8.
-                ln = cv2.log(cv2.max(env * shown_gain, floor))
-                gray = cv2.convertScaleAbs(ln, alpha=c_db, beta=beta)
+                ln = np.multiply(env, shown_gain, out=ws.tmp)
+                cv2.max(ln, floor, dst=ln)
+                cv2.log(ln, dst=ln)
+                gray = cv2.convertScaleAbs(ln, dst=ws.gray, alpha=c_db, beta=beta)
                 cv2.remap(gray, self._map1, self._map2, cv2.INTER_LINEAR, dst=images[n],
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                 off = coupling[n] < 0.5
-                lab_vis = labels
                 if off.any():
-                    lab_vis = labels.copy()
-                    lab_vis[off] = Tissue.NONE
-                cv2.remap(lab_vis, self._map_x, self._map_y, cv2.INTER_NEAREST,
+                    labels[off] = Tissue.NONE  # the polar labels are kept above, uncoupled
+                cv2.remap(labels, self._map_x, self._map_y, cv2.INTER_NEAREST,
                           dst=out_labels[n], borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
         workers = min(self.threads, N)
@@ -357,6 +400,10 @@ class UltrasoundSimulator:
             list(self._executor().map(lambda i: frames(bounds[i], bounds[i + 1]),
                                       range(workers)))
         return RenderResult(images, out_labels, env_all, lab_all, coupling, delta, tgc_gain)
+
+    def _indentation(self, f: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``patient.indentation_m`` of validated forces ``[N]`` with its constants cached."""
+        return np.minimum(np.clip(f, 0.0, None) / self._stiffness, self._max_indent)
 
     def _executor(self) -> ThreadPoolExecutor:
         if self._pool is None:
@@ -375,44 +422,54 @@ class UltrasoundSimulator:
                                     np.array([force_N], dtype=np.float64))
         R_SP = _rotation_matrices(q)
         origin = p.copy()
-        origin[:, 2] += self.patient.indentation_m(f)
+        origin[:, 2] += self._indentation(f)
         origin = origin.astype(np.float32)
         _, u_line = self._contact(R_SP, origin, f)
-        p, _, labels, _ = self._frame_labels(R_SP[0], origin[0], u_line[0])
-        return np.ascontiguousarray(np.moveaxis(p, 0, -1)), labels
+        p, _, labels, _ = self._frame_labels(R_SP[0], origin[0], u_line[0], self._buffers())
+        return np.ascontiguousarray(np.moveaxis(p, 0, -1)), labels.copy()
+
+    def _buffers(self) -> _FrameBuffers:
+        """This thread's frame buffers (created on first use)."""
+        buf = getattr(self._local, "buffers", None)
+        if buf is None:
+            buf = self._local.buffers = _FrameBuffers(self._L, self._S)
+        return buf
 
     def _frame_labels(self, R: NDArray[np.float32], o: NDArray[np.float32],
-                      u: NDArray[np.float64]
+                      u: NDArray[np.float64], ws: _FrameBuffers
                       ) -> tuple[NDArray, NDArray, NDArray[np.uint8], int]:
         """Undeformed sample positions ``p [3, L, S]`` (x, y, z stacked, m), their depth below
         the skin ``[L, S]``, the labels, and the number K of leading samples per line that can
-        lie in the wall. Returns ``(p, d, labels, K)``."""
+        lie in the wall. Returns ``(p, d, labels, K)``, views of ``ws``."""
         pat = self.patient
         # p[i] = gx R[i, 0] + gz R[i, 2] + o[i] for the three S axes at once (float32).
-        p = self._gx[None] * R[:, 0, None, None]
-        p += self._gz[None] * R[:, 2, None, None]
+        p = np.multiply(self._gx[None], R[:, 0, None, None], out=ws.p)
+        p += np.multiply(self._gz[None], R[:, 2, None, None], out=ws.p_tmp)
         p += o[:, None, None]
         y, z = p[1], p[2]
         Rt = self._Rt
-        w = Rt - z
-        rho = y * y
-        rho += w * w
+        w = np.subtract(Rt, z, out=ws.w)
+        rho = np.multiply(y, y, out=ws.rho)
+        rho += np.multiply(w, w, out=ws.tmp)
         np.sqrt(rho, out=rho)
-        d = Rt - rho
+        d = np.subtract(Rt, rho, out=ws.d)
         # Beyond the torso axis plane the cylinder model does not apply: treat as deep. (Short
         # of that plane (z - Rt) 1e3 < -1 m is below any depth, so the test is skipped.)
         if z.max() > Rt - np.float32(1e-3):
-            np.maximum(d, (z - Rt) * np.float32(1e3), out=d)
+            t = np.subtract(z, Rt, out=ws.tmp)
+            t *= np.float32(1e3)
+            np.maximum(d, t, out=d)
         # Undo the wall compression on the prefix of samples that can be inside the wall.
         reach = self._wall + np.float32(max(float(np.max(u)), 0.0) + 1e-4)
-        shallow = np.flatnonzero((d < reach).any(axis=0))
+        shallow = np.flatnonzero(np.less(d, reach, out=ws.mask).any(axis=0))
         K = int(shallow[-1]) + 1 if shallow.size else 0
         if K:
-            self._invert_wall(p, w, rho, d, u, K)
-        f = d * self._lut_scale
+            self._invert_wall(p, w, rho, d, u, K, ws)
+        f = np.multiply(d, self._lut_scale, out=ws.tmp)
         f += self._lut_offset
         np.clip(f, 0, self._fine_lut.size - 1, out=f)
-        labels = np.take(self._fine_lut, f.astype(np.intp))
+        np.copyto(ws.idx, f, casting="unsafe")  # truncation, as astype
+        labels = np.take(self._fine_lut, ws.idx, out=ws.labels, mode="clip")
         # Organs lie below the wall, where deformed and undeformed positions coincide: each scan
         # line meets each ellipsoid on an interval found analytically (see _paint_all).
         self._paint_all(R, o, labels)
@@ -421,37 +478,57 @@ class UltrasoundSimulator:
         return p, d, labels, K
 
     def _invert_wall(self, p: NDArray, w: NDArray, rho: NDArray, d: NDArray,
-                     u: NDArray[np.float64], K: int) -> None:
+                     u: NDArray[np.float64], K: int, ws: _FrameBuffers) -> None:
         """Maps the first K samples of each line to their undeformed positions (in place).
 
-        A point at undeformed depth ``d0`` in segment ``k`` of the wall sits at
-        ``d = (d0 (1 + u s_k) - u (phi_k - s_k b_k))`` under the line's surface displacement
-        ``u``; the segment of a deformed depth is found against the moved boundaries.
+        A point at undeformed depth ``d0`` in wall segment ``k`` sits at deformed depth
+        ``d0 (1 + u s_k) - u (phi_k - s_k b_k)`` under the line's surface displacement ``u``
+        (``phi`` the compression profile, ``s_k`` its slope); the segment of a deformed depth is
+        the number of moved boundaries above it. Per boundary only the band of sample columns
+        where lines disagree is compared; elsewhere the whole column is above or below it.
         """
         Rt = self._Rt
         dp = d[:, :K]
         uu = u.astype(np.float32)[:, None]
         moved = self._bdry[None, :] + uu * self._phi_b[None, :]  # [L, n+1]
-        k = np.zeros(dp.shape, dtype=np.uint8)
-        ge = np.empty(dp.shape, dtype=bool)
-        for i in range(moved.shape[1]):
-            np.greater_equal(dp, moved[:, i:i + 1], out=ge)
-            k += ge
-        A = -uu * self._seg_phi[None, :] + uu * self._seg_slope[None, :] * self._seg_b[None, :]
-        B = np.float32(1.0) + uu * self._seg_slope[None, :]
-        # Row-wise gather of the segment constants as one flat take.
-        flat_k = k.astype(np.intp)
-        flat_k += self._row_base * A.shape[1]
-        dref = np.take(A.reshape(-1), flat_k)
-        dref += dp
-        dref /= np.take(B.reshape(-1), flat_k)
+        above = dp.min(axis=0)[None, :] >= moved.max(axis=0)[:, None]  # [n+1, K]: all lines
+        mixed = ~above
+        mixed &= dp.max(axis=0)[None, :] >= moved.min(axis=0)[:, None]
+        # Boundary i is compared sample by sample only on its band [c0_i, c1_i) of columns
+        # where lines disagree; elsewhere a whole column is above it or not. Beyond column cw
+        # every sample is past every boundary (segment n+1, where the map is the identity:
+        # A = 0, B = 1).
+        not_above = np.flatnonzero(~above.all(axis=0))
+        cw = int(not_above[-1]) + 1 if not_above.size else 0
+        if cw:
+            has = mixed.any(axis=1)
+            c0 = np.argmax(mixed, axis=1)
+            c1 = K - np.argmax(mixed[:, ::-1], axis=1)
+            cols = np.arange(cw)
+            inband = (cols >= c0[:, None]) & (cols < c1[:, None]) & has[:, None]
+            k = np.empty((dp.shape[0], cw), dtype=np.uint8)
+            k[:] = (above[:, :cw] & ~inband).sum(axis=0, dtype=np.uint8)
+            ge = ws.mask
+            for i in np.flatnonzero(has):
+                a0, a1 = int(c0[i]), int(c1[i])
+                g = np.greater_equal(dp[:, a0:a1], moved[:, i:i + 1], out=ge[:, a0:a1])
+                k[:, a0:a1] += g
+            A = -uu * self._seg_phi[None, :] + uu * self._seg_slope[None, :] * self._seg_b[None, :]
+            B = np.float32(1.0) + uu * self._seg_slope[None, :]
+            # Row-wise gather of the segment constants as one flat take.
+            flat_k = ws.idx[:, :cw]
+            np.copyto(flat_k, k)
+            flat_k += self._row_off
+            dref = np.take(A.reshape(-1), flat_k, out=ws.tmp[:, :cw], mode="clip")
+            dref += dp[:, :cw]
+            dref /= np.take(B.reshape(-1), flat_k, out=ws.cum[:, :cw], mode="clip")
+            d[:, :cw] = dref
         rk = rho[:, :K]
-        sc = Rt - dref
+        sc = np.subtract(Rt, dp, out=ws.tmp[:, :K])
         sc /= rk if rk.min() >= np.float32(1e-6) else np.maximum(rk, np.float32(1e-6))
         p[1, :, :K] *= sc
         sc *= w[:, :K]
         np.subtract(Rt, sc, out=p[2, :, :K])
-        d[:, :K] = dref
 
     def _paint_all(self, R: NDArray, o: NDArray, labels: NDArray[np.uint8]) -> None:
         """Paints every organ ellipsoid (in order) into ``labels`` for probe pose ``(R, o)``.
@@ -470,13 +547,13 @@ class UltrasoundSimulator:
         # coefficients are then per-ellipsoid 6-vectors times fixed per-line bases.
         A = np.matmul(R.astype(np.float64).T[None], self._ell_M)  # [E, 3, 3]
         v = o.astype(np.float64) @ self._ell_M - self._ell_cM  # [E, 3]
-        a0, a2 = A[:, 0, :], A[:, 2, :]
-        C = np.stack([np.einsum("ek,ek->e", a0, a0), np.einsum("ek,ek->e", a0, a2),
-                      np.einsum("ek,ek->e", a2, a2), np.einsum("ek,ek->e", a0, v),
-                      np.einsum("ek,ek->e", a2, v), np.einsum("ek,ek->e", v, v)], axis=1)
-        a = C @ self._basis_a  # [E, L]
-        b = C @ self._basis_b
-        c = C @ self._basis_c
+        # (a0·a0, a0·a2, a2·a2, a0·v, a2·v, v·v) of the rows a0, a2 of A: from the Gram matrix
+        # of (a0, a2, v).
+        G = np.concatenate([A[:, 0::2, :], v[:, None, :]], axis=1)
+        C = np.einsum("eik,ejk->eij", G, G).reshape(-1, 9)[:, self._gram_pick]
+        L = self._L
+        abc = C @ self._basis_abc  # [E, 3 L]
+        a, b, c = abc[:, :L], abc[:, L:2 * L], abc[:, 2 * L:]
         c -= 1.0
         disc = b * b - a * c
         root = np.sqrt(np.maximum(disc, 0.0))
@@ -503,52 +580,52 @@ class UltrasoundSimulator:
                           np.concatenate([bits, bits]))
         np.bitwise_xor.accumulate(words, axis=1, out=words)
         cover = words[:, :-1]
-        top = cover.astype(flt).view(sint) >> shift
-        if word is np.uint32:
-            top = top.astype(np.uint8)
-            painted = cv2.LUT(top, self._exp_tissue)
-        else:
-            painted = np.take(self._exp_tissue, top)
-        win = labels[la:lb, sa:sb]
-        np.copyto(win, painted, where=top != 0)
+        top = cover.astype(flt).view(sint)
+        top >>= shift
+        painted = np.take(self._exp_tissue, top)
+        np.copyto(labels[la:lb, sa:sb], painted, where=painted != 0)
 
     def _frame_ribs(self, p: NDArray, d: NDArray, labels: NDArray[np.uint8], K: int) -> None:
-        dk = d[:, :K]
-        sel = dk >= self._rib_lo
-        sel &= dk <= self._rib_hi
-        rows, cols = np.nonzero(sel)
-        if rows.size == 0:
+        sel = cv2.inRange(d[:, :K], float(self._rib_lo), float(self._rib_hi))
+        rc = cv2.findNonZero(sel)  # (col, row) pairs, or None
+        if rc is None:
             return
-        flat = rows * self._S
-        flat += cols
+        rc = rc.reshape(-1, 2)
+        flat = rc[:, 1].astype(np.intp) * self._S
+        flat += rc[:, 0]
         Rt = self._Rt
         xs, ys, zs = (np.take(p[i], flat) for i in range(3))
         ds = np.take(d, flat)
         s = Rt * np.arctan2(ys, Rt - zs)
-        hit = np.zeros(xs.shape, dtype=bool)
-        for r in self.patient.ribs:
-            ex = (xs - np.float32(r.x0_m) - s * np.float32(np.tan(r.angle_rad))) * np.float32(
-                np.cos(r.angle_rad) / r.half_width_m)
-            ed = (ds - np.float32(r.depth_m)) * np.float32(1.0 / r.half_depth_m)
-            hit |= ex * ex + ed * ed <= 1.0
+        # All ribs at once: [ribs, samples] (elliptic cross-section in (along-rib, depth)).
+        ex = xs - self._rib_x0
+        ex -= s * self._rib_tan
+        ex *= self._rib_cx
+        ed = ds - self._rib_d
+        ed *= self._rib_cd
+        ex *= ex
+        ed *= ed
+        ex += ed
+        hit = (ex <= 1.0).any(axis=0)
         labels.reshape(-1)[flat[hit]] = Tissue.RIB
 
     def _frame_envelope(self, p: NDArray, labels: NDArray[np.uint8],
-                        coupling: NDArray[np.float32], d: NDArray | None = None,
-                        K: int | None = None) -> NDArray[np.float32]:
-        """Echo envelope ``[L, S]`` (before TGC) of one frame from its sample positions/labels."""
-        Z = cv2.LUT(labels, self._lut_Z)
-        sig = cv2.LUT(labels, self._lut_sig)
-        log_amp = cv2.LUT(labels, self._lut_log_amp)  # log(backscatter) - sigma²
+                        coupling: NDArray[np.float32], d: NDArray, K: int,
+                        ws: _FrameBuffers) -> NDArray[np.float32]:
+        """Echo envelope ``[L, S]`` (before TGC) of one frame from its sample positions/labels
+        (a view of ``ws``)."""
+        Z = cv2.LUT(labels, self._lut_Z, dst=ws.Z)
+        sig = cv2.LUT(labels, self._lut_sig, dst=ws.sig)
+        log_amp = cv2.LUT(labels, self._lut_log_amp, dst=ws.log_amp)  # log(backscatter) - sigma²
         # Round-trip loss per sample in log amplitude (attenuation -2 alpha dz plus, at
         # interfaces, log(1 - r²)); a sample's echo sees the interfaces before it and half of
         # its own cell.
-        loss0 = cv2.LUT(labels, self._lut_loss)
-        loss = loss0.copy()
+        loss0 = cv2.LUT(labels, self._lut_loss, dst=ws.loss0)
+        loss = cv2.LUT(labels, self._lut_loss, dst=ws.loss)
         # Interfaces (label changes along a line) are sparse: the specular terms are computed
         # only there, with flat indices ``fi`` of the sample just past each interface.
         S = self._S
-        j = np.flatnonzero(labels[:, 1:] != labels[:, :-1])
+        j = np.flatnonzero(np.not_equal(labels[:, 1:], labels[:, :-1], out=ws.mask[:, 1:]))
         if j.size:
             fi = j + j // (S - 1) + 1
             Zf = Z.reshape(-1)
@@ -561,49 +638,50 @@ class UltrasoundSimulator:
             # Specular echoes return to the probe only near normal incidence: weight by cos^4
             # of the angle between the beam and the interface normal (the impedance gradient,
             # axial vs lateral from Sobel filters, scaled to metres).
-            ga = np.take(cv2.Sobel(Z, cv2.CV_32F, 1, 0, ksize=3).reshape(-1), fi) * self._inv_dz
-            gl = np.take(cv2.Sobel(Z, cv2.CV_32F, 0, 1, ksize=3).reshape(-1), fi)
+            ga = np.take(cv2.Sobel(Z, cv2.CV_32F, 1, 0, dst=ws.sobel, ksize=3).reshape(-1), fi)
+            ga *= self._inv_dz
+            gl = np.take(cv2.Sobel(Z, cv2.CV_32F, 0, 1, dst=ws.sobel, ksize=3).reshape(-1), fi)
             gl *= np.take(self._inv_rdtheta[0], fi % S)
             ga *= ga
             cos2 = ga / (ga + gl * gl + np.float32(1e-12))
             spec = r * cos2 * cos2 * np.float32(SPECULAR_GAIN)
         # Row-wise cumulative sum from the integral image (one fast call; float32 error ~1e-3 of
         # a neper over a whole frame, far below a display grey level).
-        integ = cv2.integral(loss, sdepth=cv2.CV_32F)
-        cum = integ[1:, 1:] - integ[:-1, 1:]
-        cum = cv2.scaleAdd(loss0, -0.5, cum)  # + alpha dz
+        integ = cv2.integral(loss, sum=ws.integ, sdepth=cv2.CV_32F)
+        cum = cv2.subtract(integ[1:, 1:], integ[:-1, 1:], dst=ws.cum)
+        cv2.scaleAdd(loss0, -0.5, cum, dst=cum)  # + alpha dz
         if j.size:
             cum.reshape(-1)[fi] -= log_t
-        gain = cv2.exp(cum)
+        gain = cv2.exp(cum, dst=cum)
         gain *= coupling[:, None]
-        field = sample_field_stacked(p, self.patient.seed)
+        idx = tile_index_stacked(p, self.patient.seed, out=ws.idx, scratch=(ws.p_tmp, ws.cells))
+        field = np.take(_tile_c128(), idx, out=ws.field, mode="clip")
+        fv = field.view(np.float32).reshape(self._L, S, 4)  # (re, im, texture, 0)
         # Diffuse amplitude: backscatter times the log-normal texture exp(sig n - sig²) (unit
         # mean square), as one exponential.
-        a = sig * field[..., 2]
+        a = np.multiply(sig, fv[..., 2], out=ws.a)
         a += log_amp
-        if d is not None:
-            self._add_layer_texture(a, labels, p[0], d, K)
-        a = cv2.exp(a)
+        self._add_layer_texture(a, labels, p[0], d, K, ws)
+        cv2.exp(a, dst=a)
         a *= gain
         # In-phase and quadrature parts interleaved [L, S, 2]: one filter call does both.
-        iq = np.empty((self._L, S, 2), dtype=np.float32)
-        np.multiply(a, field[..., 0], out=iq[..., 0])
-        np.multiply(a, field[..., 1], out=iq[..., 1])
-        re = iq[..., 0]
+        iq = ws.iq
+        np.multiply(a, fv[..., 0], out=iq[..., 0])
+        np.multiply(a, fv[..., 1], out=iq[..., 1])
         if j.size:
             iq.reshape(-1, 2)[fi, 0] += spec * np.take(gain.reshape(-1), fi)
         # Lens/matching-layer ring-down: a bright band just under the face on coupled lines
         # (an artefact of the probe, so it stays with the frame, not the tissue).
         kr = self._ring.size
-        re[:, :kr] += self._ring[None, :] * coupling[:, None]
-        self._add_gas_reverb(labels, field, gain, iq)
-        f = cv2.sepFilter2D(iq, cv2.CV_32F, self._k_ax, self._k_lat,
+        iq[:, :kr, 0] += self._ring[None, :] * coupling[:, None]
+        self._add_gas_reverb(labels, fv, gain, iq)
+        f = cv2.sepFilter2D(iq, cv2.CV_32F, self._k_ax, self._k_lat, dst=ws.psf,
                             borderType=cv2.BORDER_REFLECT_101)
         f += self._noise_iq
         # Envelope |fr + i fi| with numpy: cv2.magnitude is not bitwise repeatable (its first
         # element depends on buffer alignment), which made identical renders differ by an ulp.
         f *= f
-        env = f[..., 0] + f[..., 1]
+        env = np.add(f[..., 0], f[..., 1], out=ws.env)
         return np.sqrt(env, out=env)
 
     # ------------------------------------------------------------------ pieces
@@ -645,53 +723,59 @@ class UltrasoundSimulator:
         """
         pr = self.probe
         Rt = self.patient.torso_radius_m
-        elem = (np.matmul(pr.element_positions_P[None], R_SP.transpose(0, 2, 1).astype(np.float64))
-                + origin[:, None, :].astype(np.float64))
+        R_T = R_SP.transpose(0, 2, 1).astype(np.float64)
+        elem = np.matmul(pr.element_positions_P[None], R_T)
+        elem += origin[:, None, :].astype(np.float64)
         e = np.asarray(self.patient.depth_below_skin_m(elem))
         gap = -e - self._sag[None, :]
         c_elem = np.clip(1.0 - np.maximum(gap, 0.0) / pr.gel_gap_m, 0.0, 1.0)
-        beam = np.matmul(pr.line_directions_P[None], R_SP.transpose(0, 2, 1).astype(np.float64))
-        normal = np.stack([np.zeros_like(e), -elem[..., 1], Rt - elem[..., 2]], axis=-1)
-        normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
-        cos_in = np.sum(beam * normal, axis=-1)
-        c_elem *= np.clip((cos_in - np.cos(np.radians(80.0)))
-                          / (np.cos(np.radians(60.0)) - np.cos(np.radians(80.0))), 0.0, 1.0)
+        beam = np.matmul(pr.line_directions_P[None], R_T)
+        # Inward skin normal at the element: (0, -y, Rt - z) / |.| (the torso is a cylinder
+        # along S x); the incidence cosine is the beam's component along it.
+        ny = -elem[..., 1]
+        nz = Rt - elem[..., 2]
+        norm = np.sqrt(ny * ny + nz * nz)
+        np.maximum(norm, 1e-12, out=norm)
+        cos_in = beam[..., 1] * (ny / norm)
+        cos_in += beam[..., 2] * (nz / norm)
+        c_elem *= np.clip((cos_in - self._cos80) / (self._cos60 - self._cos80), 0.0, 1.0)
         ff = np.clip((force - pr.min_coupling_force_N)
                      / (pr.full_coupling_force_N - pr.min_coupling_force_N), 0.0, 1.0)
         ff = ff * ff * (3.0 - 2.0 * ff)
-        half = len(self._aperture) // 2
-        padded = np.pad(c_elem, ((0, 0), (half, len(self._aperture) - 1 - half)), mode="edge")
+        n_ap = len(self._aperture)
+        half = n_ap // 2
+        padded = np.concatenate([np.repeat(c_elem[:, :1], half, axis=1), c_elem,
+                                 np.repeat(c_elem[:, -1:], n_ap - 1 - half, axis=1)], axis=1)
         c_line = np.stack([np.convolve(row, self._aperture, mode="valid") for row in padded])
         u = np.maximum(e, -self._sag[None, :])
         return (c_line * ff[:, None]).astype(np.float32), u
 
     def _add_layer_texture(self, log_a: NDArray[np.float32], labels: NDArray[np.uint8],
-                           x: NDArray, d: NDArray, K: int | None = None) -> None:
+                           x: NDArray, d: NDArray, K: int, ws: _FrameBuffers) -> None:
         """Adds the wall's fibrillar texture to the log amplitude (in place).
 
         Muscle fibres and fat septa run parallel to the skin: a smooth random function of the
         undeformed depth below the skin (correlation ~0.2 mm) and the cranial coordinate (~6 mm),
-        scaled per tissue, modulates the backscatter of the wall layers (tissue-attached).
+        scaled per tissue, modulates the backscatter of the wall layers (tissue-attached). Only
+        the first K samples of each line can be in the wall.
         """
-        if K is None:
-            K = self._wall_samples(d)
         if K == 0:
             return
-        dd, xx = d[:, :K], x[:, :K]
-        idd = (dd * np.float32(1.0 / LAYER_TEX_DZ_M) + np.float32(4096.0)).astype(np.int32)
-        idd &= LAYER_TEX_ND - 1
-        idd *= LAYER_TEX_NX
-        ixx = (xx * np.float32(1.0 / LAYER_TEX_DX_M) + np.float32(4096.0)).astype(np.int32)
-        ixx &= LAYER_TEX_NX - 1
-        idd += ixx
-        t = np.take(self._layer_tex, idd)
-        t *= cv2.LUT(labels[:, :K], self._lut_layer_sig)
+        f = np.multiply(d[:, :K], np.float32(1.0 / LAYER_TEX_DZ_M), out=ws.tmp[:, :K])
+        f += np.float32(4096.0)
+        idx = ws.idx[:, :K]
+        np.copyto(idx, f, casting="unsafe")  # truncation, as astype
+        idx &= LAYER_TEX_ND - 1
+        idx *= LAYER_TEX_NX
+        np.multiply(x[:, :K], np.float32(1.0 / LAYER_TEX_DX_M), out=f)
+        f += np.float32(4096.0)
+        ix = ws.cells[0, :, :K].view(np.int32)
+        np.copyto(ix, f, casting="unsafe")
+        ix &= LAYER_TEX_NX - 1
+        idx += ix
+        t = np.take(self._layer_tex, idx, out=f, mode="clip")
+        t *= cv2.LUT(labels[:, :K], self._lut_layer_sig, dst=ws.sobel[:, :K])
         log_a[:, :K] += t
-
-    def _wall_samples(self, d: NDArray) -> int:
-        """Number of leading samples per line that can lie in the wall (K of the prefix)."""
-        inside = np.flatnonzero((d < self._wall).any(axis=0))
-        return int(inside[-1]) + 1 if inside.size else 0
 
     def _add_gas_reverb(self, labels: NDArray[np.uint8], field: NDArray[np.float32],
                         gain: NDArray[np.float32], iq: NDArray[np.float32]) -> None:

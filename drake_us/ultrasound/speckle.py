@@ -71,18 +71,25 @@ def _seed_hash(seed: int) -> np.uint32:
     return np.uint32((int(seed) * 2654435761) & 0xFFFFFFFF)
 
 
-def tile_index_stacked(p: NDArray[np.float32], seed: int) -> NDArray[np.intp]:
+def tile_index_stacked(p: NDArray[np.float32], seed: int,
+                       out: NDArray[np.intp] | None = None,
+                       scratch: tuple[NDArray[np.float32], NDArray[np.uint32]] | None = None
+                       ) -> NDArray[np.intp]:
     """Flat tile rows ``[...]`` of points given as stacked S coordinates ``p [3, ...]`` (m).
 
-    Same values as ``tile_index(p[0], p[1], p[2], seed)`` (tested), with a third of the calls:
-    the block hash's three offsets are added to the cell indices in their final bit positions.
+    Same values as ``tile_index(p[0], p[1], p[2], seed)``: the block hash's three offsets are
+    added to the cell indices in their final bit positions. ``out`` (intp, ``p.shape[1:]``) and
+    ``scratch`` (float32 and uint32 arrays of ``p``'s shape) are optional preallocated buffers.
     """
-    inv = np.float32(1.0 / CELL_M)
     shape = (3,) + (1,) * (p.ndim - 1)
-    c = p * inv
-    c += _OFFSET_CELLS
-    c = c.astype(np.uint32)
-    b = c >> TILE_BITS
+    if scratch is None:
+        scratch = (np.empty(p.shape, dtype=np.float32), np.empty(p.shape, dtype=np.uint32))
+    f, c = scratch
+    np.multiply(p, np.float32(1.0 / CELL_M), out=f)
+    f += _OFFSET_CELLS
+    np.copyto(c, f, casting="unsafe")  # truncation: the cells are positive
+    b = f.view(np.uint32)
+    np.right_shift(c, TILE_BITS, out=b)
     b *= _HASH.reshape(shape)
     h = b[0]
     h ^= b[1]
@@ -93,10 +100,13 @@ def tile_index_stacked(p: NDArray[np.float32], seed: int) -> NDArray[np.intp]:
     c <<= _FIELD_SHIFT.reshape(shape)
     c += h
     c &= _FIELD_MASK.reshape(shape)
-    idx = c[0].astype(np.intp)
-    idx |= c[1]
-    idx |= c[2]
-    return idx
+    # The three parts occupy disjoint bits: their sum is their bitwise or.
+    c[0] |= c[1]
+    c[0] |= c[2]
+    if out is None:
+        return c[0].astype(np.intp)
+    np.copyto(out, c[0])
+    return out
 
 
 def tile_index(x: NDArray, y: NDArray, z: NDArray, seed: int) -> NDArray[np.intp]:
@@ -116,7 +126,3 @@ def sample_field(x: NDArray, y: NDArray, z: NDArray, seed: int) -> NDArray[np.fl
     return np.take(_tile_c128(), idx).view(np.float32).reshape(idx.shape + (4,))
 
 
-def sample_field_stacked(p: NDArray[np.float32], seed: int) -> NDArray[np.float32]:
-    """``sample_field`` of points given as stacked coordinates ``p [3, ...]`` (m)."""
-    idx = tile_index_stacked(p, seed)
-    return np.take(_tile_c128(), idx).view(np.float32).reshape(idx.shape + (4,))
