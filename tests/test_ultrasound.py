@@ -337,3 +337,126 @@ def test_long_axis_pose_shows_more_kidney_than_the_nominal_view():
         better += (long_axis.fraction > nominal.fraction
                    and long_axis.sinus_fraction > nominal.sinus_fraction)
     assert better >= 4
+
+
+# Reference rendering: statistics of the renderer before its speed-up (issue 15, commit 4a094ca),
+# per volunteer and pose of _reference_poses: screen-image mean and standard deviation, the mean
+# gray level of each 56 x 56 block (row-major) and the screen label histogram (Tissue 0..15).
+# The optimised renderer reproduces them exactly on the development machine; the tolerances
+# only absorb last-bit differences of other CPUs/BLAS builds.
+_REFERENCE = {
+    5: [
+        (82.095, 59.63, [16.03, 98.2, 99.53, 15.62, 92.82, 121.21, 115.95, 58.61, 118.81, 98.23,
+                         96.24, 104.41, 58.0, 60.25, 75.31, 84.3],
+         [9232, 0, 260, 2642, 871, 9811, 7424, 514, 5774, 739, 1050, 2091, 129, 0, 0, 9639]),
+        (90.14, 63.594, [17.65, 104.99, 101.66, 19.15, 86.26, 118.41, 77.06, 37.6, 123.4, 141.79,
+                         120.87, 58.81, 110.8, 138.76, 133.67, 51.38],
+         [9232, 0, 269, 2279, 855, 3933, 6896, 0, 0, 0, 0, 501, 353, 0, 0, 25858]),
+        (57.476, 61.522, [17.19, 100.2, 29.79, 0.0, 89.37, 119.23, 48.96, 0.0, 94.98, 103.45,
+                          89.77, 0.0, 40.24, 77.38, 106.97, 2.09],
+         [23767, 1, 152, 1504, 517, 6129, 5562, 488, 5781, 732, 1056, 479, 0, 0, 0, 4008]),
+        (65.075, 63.951, [17.81, 104.22, 95.97, 6.87, 84.74, 91.84, 63.76, 32.21, 100.95, 86.3,
+                          100.29, 42.9, 43.78, 39.31, 92.77, 37.49],
+         [9232, 0, 252, 1666, 732, 6859, 5291, 384, 5387, 710, 1048, 3632, 442, 0, 0, 14541]),
+    ],
+    13: [
+        (93.526, 63.223, [17.99, 94.93, 98.35, 18.72, 100.2, 134.54, 130.24, 72.45, 138.0, 113.0,
+                          114.56, 130.17, 87.12, 67.24, 78.91, 100.0],
+         [9232, 0, 208, 3950, 848, 8744, 6849, 414, 3994, 723, 762, 3221, 144, 0, 0, 11087]),
+        (91.374, 64.442, [21.12, 106.88, 99.74, 18.16, 104.47, 124.5, 94.03, 56.16, 109.59,
+                          115.08, 152.67, 71.57, 78.14, 105.32, 147.65, 56.9],
+         [9232, 0, 212, 3369, 898, 2666, 8097, 468, 2558, 253, 0, 2902, 335, 0, 0, 19186]),
+        (67.936, 67.868, [21.55, 96.12, 28.85, 0.0, 110.3, 132.39, 67.5, 0.0, 111.39, 114.36,
+                          120.99, 0.25, 50.02, 85.99, 138.5, 8.77],
+         [22655, 1, 122, 2405, 570, 5899, 6214, 419, 3989, 723, 758, 1529, 0, 0, 0, 4892]),
+        (72.956, 65.249, [20.99, 106.18, 98.93, 15.05, 91.79, 96.84, 72.17, 64.54, 110.9, 88.57,
+                          111.21, 60.35, 53.32, 40.33, 98.73, 37.38],
+         [9232, 0, 192, 2422, 724, 6018, 4923, 432, 3988, 730, 754, 4810, 370, 0, 0, 15581]),
+    ],
+}
+
+
+def _reference_poses(pat):
+    """Nominal, oblique and pressed, tilted with the right side lifted, over a rib."""
+    return [
+        ([1.0, 0, 0, 0], [0.0, 0.0, 0.0], 8.0),
+        (quat_from_axis_angle([1, 1, 0], 0.3), [0.005, -0.003, 0.0], 15.0),
+        (quat_from_axis_angle([0, 1, 0], np.radians(20)), [0.0, 0.0, 0.0], 3.0),
+        ([1.0, 0, 0, 0], [pat.ribs[0].x0_m, 0.0, 0.0], 20.0),
+    ]
+
+
+@pytest.mark.parametrize("vid", sorted(_REFERENCE))
+def test_renderer_matches_the_reference_rendering(vid):
+    pat = make_patient(vid)
+    sim = UltrasoundSimulator(pat)
+    for (q, p, f), (mean, std, blocks, counts) in zip(_reference_poses(pat), _REFERENCE[vid]):
+        img, lab = sim.render(q, p, f)
+        assert img.mean() == pytest.approx(mean, abs=0.05)
+        assert img.std() == pytest.approx(std, abs=0.05)
+        np.testing.assert_allclose(img.reshape(4, 56, 4, 56).mean(axis=(1, 3)).ravel(), blocks,
+                                   atol=0.25)
+        np.testing.assert_allclose(np.bincount(lab.ravel(), minlength=16), counts, atol=20)
+
+
+def test_tile_index_follows_its_definition():
+    from drake_us.ultrasound import speckle
+
+    # the hash as documented, one axis at a time
+    def tile_index(x, y, z, seed):
+        ix, iy, iz = ((np.asarray(a, np.float32) * np.float32(1 / speckle.CELL_M)
+                       + np.float32(1 << 16)).astype(np.uint32) for a in (x, y, z))
+        h = ((ix >> 5) * np.uint32(73856093)) ^ ((iy >> 5) * np.uint32(19349663))
+        h ^= (iz >> 5) * np.uint32(83492791)
+        h ^= np.uint32((seed * 2654435761) & 0xFFFFFFFF)
+        h *= np.uint32(0x9E3779B1)
+        ix, iy, iz = (ix + (h >> 27)) & 31, (iy + (h >> 22)) & 31, (iz + (h >> 17)) & 31
+        return (ix.astype(np.intp) << 10) | (iy << 5) | iz
+
+    rng = np.random.default_rng(4)
+    x, y, z = rng.uniform(-0.3, 0.3, (3, 50, 70)).astype(np.float32)
+    for seed in (0, 7, 123456789):
+        np.testing.assert_array_equal(speckle.tile_index(x, y, z, seed), tile_index(x, y, z, seed))
+    out = np.empty((50, 70), dtype=np.intp)
+    scratch = (np.empty((3, 50, 70), np.float32), np.empty((3, 50, 70), np.uint32))
+    p = np.stack([x, y, z])
+    speckle.tile_index_stacked(p, 7, out=out, scratch=scratch)
+    np.testing.assert_array_equal(out, tile_index(x, y, z, 7))
+
+
+def test_results_do_not_alias_the_renderers_buffers(sim5):
+    q = quat_from_axis_angle([1, 0, 0], 0.2)
+    first = sim5.simulate(q[None], Z3, [8.0])
+    kept = [a.copy() for a in (first.images, first.labels, first.envelope, first.polar_labels)]
+    pts, lab = sim5.reference_points(q, [0, 0, 0], 8.0)
+    pts_kept, lab_kept = pts.copy(), lab.copy()
+    sim5.render_batch(np.repeat(I4, 3, 0), np.array([[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0]]),
+                      [3.0, 12.0, 20.0])
+    for a, b in zip((first.images, first.labels, first.envelope, first.polar_labels), kept):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(pts, pts_kept)
+    np.testing.assert_array_equal(lab, lab_kept)
+    # the force law is the patient's, exactly
+    forces = np.array([0.0, 3.0, 12.5, 40.0, 1e4])
+    res = sim5.simulate(np.repeat(I4, 5, 0), np.zeros((5, 3)), forces)
+    np.testing.assert_array_equal(res.indentation_m, sim5.patient.indentation_m(forces))
+
+
+def test_many_organ_ellipsoids_paint_in_order():
+    import dataclasses
+
+    from drake_us.anatomy import Ellipsoid
+
+    pat = make_patient(13)
+    # 30 extra gas pockets in the image plane below the wall: more ellipsoids than a 24-bit
+    # float word holds
+    rng = np.random.default_rng(3)
+    gas = tuple(Ellipsoid(np.array([rng.uniform(-0.04, 0.04), 0.0, rng.uniform(0.07, 0.13)]),
+                          np.eye(3), np.array([0.006, 0.005, 0.004])) for _ in range(30))
+    pat = dataclasses.replace(pat, gas=pat.gas + gas)
+    sim = UltrasoundSimulator(pat)
+    assert len(sim._paint) > 24
+    pts, lab = sim.reference_points([1, 0, 0, 0], [0, 0, 0], 8.0)
+    assert (lab == Tissue.BOWEL_GAS).sum() > 200
+    # the kidney paints after the gas (later ellipsoids win), as the classifier orders them
+    assert np.mean(pat.classify(pts.astype(np.float64)) != lab) < 2e-3
