@@ -128,6 +128,11 @@ def _gauss_kernel(sigma: float) -> NDArray[np.float32]:
     return (k / np.sqrt(np.sum(k**2))).astype(np.float32)
 
 
+def _carve(buf: NDArray, rows: int, cols: int) -> NDArray:
+    """A C-contiguous ``[rows, cols]`` view of the start of the contiguous buffer ``buf``."""
+    return buf.reshape(-1)[:rows * cols].reshape(rows, cols)
+
+
 class _FrameBuffers:
     """Preallocated arrays for one frame on the polar grid, one set per rendering thread.
 
@@ -142,7 +147,8 @@ class _FrameBuffers:
 
         self.p, self.p_tmp = f32(3, L, S), f32(3, L, S)  # positions; scratch (hash)
         self.cells = np.empty((3, L, S), dtype=np.uint32)
-        self.idx = np.empty((L, S), dtype=np.intp)  # tile rows, then layer-LUT bins
+        self.idx = np.empty((L, S), dtype=np.intp)  # tile rows, LUT bins, table indices
+        self.idx2 = np.empty((L, S), dtype=np.intp)
         self.field = np.empty((L, S), dtype=np.complex128)  # (re, im, texture, 0)
         (self.w, self.rho, self.d, self.tmp, self.Z, self.sig, self.log_amp, self.loss0,
          self.loss, self.sobel, self.cum, self.a, self.env) = (f32(L, S) for _ in range(13))
@@ -252,6 +258,7 @@ class UltrasoundSimulator:
         # denormals (whose handling differs between threads and made results differ by an ulp).
         self._lut_log_amp = lut256(np.maximum(log_amp, -30.0))
         self._inv_dz = np.float32(1.0 / pr.sample_spacing_m)
+        self._inv_dz64 = 1.0 / pr.sample_spacing_m
         dtheta = pr.sector_angle_rad / (pr.elements - 1)
         r = pr.radius_m + pr.sample_depths_m
         self._inv_rdtheta = (1.0 / (r * dtheta)).astype(np.float32)[None, :]
@@ -512,19 +519,20 @@ class UltrasoundSimulator:
             for i in np.flatnonzero(has):
                 a0, a1 = int(c0[i]), int(c1[i])
                 g = np.greater_equal(dp[:, a0:a1], moved[:, i:i + 1], out=ge[:, a0:a1])
-                k[:, a0:a1] += g
+                k[:, a0:a1] += g.view(np.uint8)  # (no bool -> uint8 cast in the loop)
             A = -uu * self._seg_phi[None, :] + uu * self._seg_slope[None, :] * self._seg_b[None, :]
             B = np.float32(1.0) + uu * self._seg_slope[None, :]
             # Row-wise gather of the segment constants as one flat take.
-            flat_k = ws.idx[:, :cw]
+            L = dp.shape[0]
+            flat_k = _carve(ws.idx, L, cw)
             np.copyto(flat_k, k)
             flat_k += self._row_off
-            dref = np.take(A.reshape(-1), flat_k, out=ws.tmp[:, :cw], mode="clip")
+            dref = np.take(A.reshape(-1), flat_k, out=_carve(ws.tmp, L, cw), mode="clip")
             dref += dp[:, :cw]
-            dref /= np.take(B.reshape(-1), flat_k, out=ws.cum[:, :cw], mode="clip")
+            dref /= np.take(B.reshape(-1), flat_k, out=_carve(ws.cum, L, cw), mode="clip")
             d[:, :cw] = dref
         rk = rho[:, :K]
-        sc = np.subtract(Rt, dp, out=ws.tmp[:, :K])
+        sc = np.subtract(Rt, dp, out=_carve(ws.tmp, dp.shape[0], K))
         sc /= rk if rk.min() >= np.float32(1e-6) else np.maximum(rk, np.float32(1e-6))
         p[1, :, :K] *= sc
         sc *= w[:, :K]
@@ -555,18 +563,32 @@ class UltrasoundSimulator:
         abc = C @ self._basis_abc  # [E, 3 L]
         a, b, c = abc[:, :L], abc[:, L:2 * L], abc[:, 2 * L:]
         c -= 1.0
-        disc = b * b - a * c
+        disc = b * b
+        disc -= a * c
         root = np.sqrt(np.maximum(disc, 0.0))
-        inv_dz = 1.0 / self.probe.sample_spacing_m
-        k0 = np.ceil((-b - root) / a * inv_dz - 0.5)
-        k1 = np.floor((-b + root) / a * inv_dz - 0.5)
-        S = self._S
-        valid = (disc > 0) & (k1 >= 0) & (k0 <= S - 1) & (k0 <= k1)
+        nb = -b
+        # first and last sample index inside: k0 = ceil(t0 / dz - 1/2), k1 = floor(t1 / dz - 1/2)
+        k0 = nb - root
+        k0 /= a
+        k0 *= self._inv_dz64
+        k0 -= 0.5
+        np.ceil(k0, out=k0)
+        np.maximum(k0, 0, out=k0)
+        k1 = nb
+        k1 += root
+        k1 /= a
+        k1 *= self._inv_dz64
+        k1 -= 0.5
+        np.floor(k1, out=k1)
+        np.minimum(k1, self._S - 1, out=k1)
+        valid = k0 <= k1  # the clipped interval is not empty (the line meets the ellipsoid
+        valid &= disc > 0  # inside the imaged depth)
         e_idx, l_idx = np.nonzero(valid)
         if e_idx.size == 0:
             return
-        k0 = np.clip(k0[e_idx, l_idx], 0, S - 1).astype(np.intp)
-        k1 = np.clip(k1[e_idx, l_idx], 0, S - 1).astype(np.intp) + 1
+        k0 = k0[e_idx, l_idx].astype(np.intp)
+        k1 = k1[e_idx, l_idx].astype(np.intp)
+        k1 += 1
         la, lb = int(l_idx.min()), int(l_idx.max()) + 1
         sa, sb = int(k0.min()), int(k1.max())
         W = sb - sa + 1
@@ -761,20 +783,23 @@ class UltrasoundSimulator:
         """
         if K == 0:
             return
-        f = np.multiply(d[:, :K], np.float32(1.0 / LAYER_TEX_DZ_M), out=ws.tmp[:, :K])
+        L = self._L
+        # Work on contiguous [L, K] arrays carved from the frame buffers: only the reads of the
+        # inputs and the final accumulation touch the strided [:, :K] views.
+        f = np.multiply(d[:, :K], np.float32(1.0 / LAYER_TEX_DZ_M), out=_carve(ws.tmp, L, K))
         f += np.float32(4096.0)
-        idx = ws.idx[:, :K]
+        idx = _carve(ws.idx, L, K)
         np.copyto(idx, f, casting="unsafe")  # truncation, as astype
         idx &= LAYER_TEX_ND - 1
         idx *= LAYER_TEX_NX
         np.multiply(x[:, :K], np.float32(1.0 / LAYER_TEX_DX_M), out=f)
         f += np.float32(4096.0)
-        ix = ws.cells[0, :, :K].view(np.int32)
+        ix = _carve(ws.idx2, L, K)
         np.copyto(ix, f, casting="unsafe")
         ix &= LAYER_TEX_NX - 1
         idx += ix
         t = np.take(self._layer_tex, idx, out=f, mode="clip")
-        t *= cv2.LUT(labels[:, :K], self._lut_layer_sig, dst=ws.sobel[:, :K])
+        t *= cv2.LUT(labels[:, :K], self._lut_layer_sig, dst=_carve(ws.sobel, L, K))
         log_a[:, :K] += t
 
     def _add_gas_reverb(self, labels: NDArray[np.uint8], field: NDArray[np.float32],

@@ -87,7 +87,9 @@ def tile_index_stacked(p: NDArray[np.float32], seed: int,
     f, c = scratch
     np.multiply(p, np.float32(1.0 / CELL_M), out=f)
     f += _OFFSET_CELLS
-    np.copyto(c, f, casting="unsafe")  # truncation: the cells are positive
+    # Truncation (= floor: the cells are positive and below 2**31, so the int32 conversion, which
+    # has a vector instruction, gives the same bits as a uint32 one).
+    np.copyto(c.view(np.int32), f, casting="unsafe")
     b = f.view(np.uint32)
     np.right_shift(c, TILE_BITS, out=b)
     b *= _HASH.reshape(shape)
