@@ -141,7 +141,7 @@ class _FrameBuffers:
     system and page-fault it back in on the next frame (hundreds of page faults per frame).
     """
 
-    def __init__(self, L: int, S: int) -> None:
+    def __init__(self, L: int, S: int, n_boundaries: int) -> None:
         def f32(*shape: int) -> NDArray[np.float32]:
             return np.empty(shape, dtype=np.float32)
 
@@ -157,6 +157,8 @@ class _FrameBuffers:
         self.labels = np.empty((L, S), dtype=np.uint8)
         self.gray = np.empty((L, S), dtype=np.uint8)
         self.mask = np.empty((L, S), dtype=bool)
+        self.boundary_ge = np.empty((n_boundaries, L, S), dtype=bool)  # wall-segment search
+        self.gas_rows: tuple[int, int] | None = None  # lines a gas pocket meets
 
 
 class UltrasoundSimulator:
@@ -262,6 +264,8 @@ class UltrasoundSimulator:
         dtheta = pr.sector_angle_rad / (pr.elements - 1)
         r = pr.radius_m + pr.sample_depths_m
         self._inv_rdtheta = (1.0 / (r * dtheta)).astype(np.float32)[None, :]
+        self._inv_rdtheta_flat = np.ascontiguousarray(
+            np.broadcast_to(self._inv_rdtheta, (self._L, self._S))).reshape(-1)
         # Fine lookup table depth -> layer label (0.02 mm bins from 20 mm above the skin).
         res = 2e-5
         d0 = -0.02
@@ -282,8 +286,8 @@ class UltrasoundSimulator:
                             (k.capsule_inner, int(Tissue.KIDNEY_CORTEX))]
             self._paint += [(pyr, int(Tissue.KIDNEY_MEDULLA)) for pyr in k.pyramids]
             self._paint += [(k.sinus, int(Tissue.RENAL_SINUS))]
-        self._has_gas = Tissue.BOWEL_GAS in [t for _, t in self._paint] or bool(
-            np.any(lut == Tissue.BOWEL_GAS))
+        self._gas_layer = bool(np.any(lut == Tissue.BOWEL_GAS))  # gas from the depth table
+        self._ell_gas = np.array([t == Tissue.BOWEL_GAS for _, t in self._paint], dtype=bool)
         if self._paint:
             self._ell_M = np.stack([e.R_SE / e.semi_axes_m[None, :] for e, _ in self._paint])
             self._ell_c = np.stack([e.centre_S for e, _ in self._paint])
@@ -439,7 +443,7 @@ class UltrasoundSimulator:
         """This thread's frame buffers (created on first use)."""
         buf = getattr(self._local, "buffers", None)
         if buf is None:
-            buf = self._local.buffers = _FrameBuffers(self._L, self._S)
+            buf = self._local.buffers = _FrameBuffers(self._L, self._S, self._bdry.size)
         return buf
 
     def _frame_labels(self, R: NDArray[np.float32], o: NDArray[np.float32],
@@ -479,7 +483,7 @@ class UltrasoundSimulator:
         labels = np.take(self._fine_lut, ws.idx, out=ws.labels, mode="clip")
         # Organs lie below the wall, where deformed and undeformed positions coincide: each scan
         # line meets each ellipsoid on an interval found analytically (see _paint_all).
-        self._paint_all(R, o, labels)
+        ws.gas_rows = self._paint_all(R, o, labels)
         if pat.ribs and K:
             self._frame_ribs(p, d, labels, K)
         return p, d, labels, K
@@ -491,8 +495,8 @@ class UltrasoundSimulator:
         A point at undeformed depth ``d0`` in wall segment ``k`` sits at deformed depth
         ``d0 (1 + u s_k) - u (phi_k - s_k b_k)`` under the line's surface displacement ``u``
         (``phi`` the compression profile, ``s_k`` its slope); the segment of a deformed depth is
-        the number of moved boundaries above it. Per boundary only the band of sample columns
-        where lines disagree is compared; elsewhere the whole column is above or below it.
+        the number of moved boundaries above it, compared sample by sample only on the columns
+        where some boundary splits the lines (elsewhere a whole column is above or below it).
         """
         Rt = self._Rt
         dp = d[:, :K]
@@ -501,29 +505,27 @@ class UltrasoundSimulator:
         above = dp.min(axis=0)[None, :] >= moved.max(axis=0)[:, None]  # [n+1, K]: all lines
         mixed = ~above
         mixed &= dp.max(axis=0)[None, :] >= moved.min(axis=0)[:, None]
-        # Boundary i is compared sample by sample only on its band [c0_i, c1_i) of columns
-        # where lines disagree; elsewhere a whole column is above it or not. Beyond column cw
-        # every sample is past every boundary (segment n+1, where the map is the identity:
-        # A = 0, B = 1).
+        # A column is above a boundary for all lines, below it for all lines, or mixed. Beyond
+        # column cw every sample is past every boundary (segment n+1, where the map is the
+        # identity: A = 0, B = 1).
         not_above = np.flatnonzero(~above.all(axis=0))
         cw = int(not_above[-1]) + 1 if not_above.size else 0
         if cw:
-            has = mixed.any(axis=1)
-            c0 = np.argmax(mixed, axis=1)
-            c1 = K - np.argmax(mixed[:, ::-1], axis=1)
-            cols = np.arange(cw)
-            inband = (cols >= c0[:, None]) & (cols < c1[:, None]) & has[:, None]
-            k = np.empty((dp.shape[0], cw), dtype=np.uint8)
-            k[:] = (above[:, :cw] & ~inband).sum(axis=0, dtype=np.uint8)
-            ge = ws.mask
-            for i in np.flatnonzero(has):
-                a0, a1 = int(c0[i]), int(c1[i])
-                g = np.greater_equal(dp[:, a0:a1], moved[:, i:i + 1], out=ge[:, a0:a1])
-                k[:, a0:a1] += g.view(np.uint8)  # (no bool -> uint8 cast in the loop)
+            L = dp.shape[0]
+            k = np.empty((L, cw), dtype=np.uint8)
+            k[:] = above[:, :cw].sum(axis=0, dtype=np.uint8)
+            cols = np.flatnonzero(mixed.any(axis=0))
+            if cols.size:
+                # On the columns where some boundary splits the lines, count sample by sample:
+                # all boundaries at once ([n+1, L, columns] comparisons, summed as bytes).
+                a0, a1 = int(cols[0]), int(cols[-1]) + 1
+                nb = moved.shape[1]
+                ge = ws.boundary_ge.reshape(-1)[:nb * L * (a1 - a0)].reshape(nb, L, a1 - a0)
+                np.greater_equal(dp[None, :, a0:a1], moved.T[:, :, None], out=ge)
+                np.add.reduce(ge.view(np.uint8), axis=0, out=k[:, a0:a1])
             A = -uu * self._seg_phi[None, :] + uu * self._seg_slope[None, :] * self._seg_b[None, :]
             B = np.float32(1.0) + uu * self._seg_slope[None, :]
             # Row-wise gather of the segment constants as one flat take.
-            L = dp.shape[0]
             flat_k = _carve(ws.idx, L, cw)
             np.copyto(flat_k, k)
             flat_k += self._row_off
@@ -538,7 +540,8 @@ class UltrasoundSimulator:
         sc *= w[:, :K]
         np.subtract(Rt, sc, out=p[2, :, :K])
 
-    def _paint_all(self, R: NDArray, o: NDArray, labels: NDArray[np.uint8]) -> None:
+    def _paint_all(self, R: NDArray, o: NDArray, labels: NDArray[np.uint8]
+                   ) -> tuple[int, int] | None:
         """Paints every organ ellipsoid (in order) into ``labels`` for probe pose ``(R, o)``.
 
         Organs lie below the wall, where deformed and undeformed positions coincide, so each scan
@@ -546,10 +549,11 @@ class UltrasoundSimulator:
         ``t`` given by a quadratic: all ellipsoids x lines are solved at once. Ellipsoid ``e``
         toggles bit ``e`` of a per-sample word at the ends of its intervals; a running XOR along
         each line gives the set of ellipsoids covering a sample and its highest bit (read from
-        the word's float exponent) the last one painted, whose tissue wins.
+        the word's float exponent) the last one painted, whose tissue wins. Returns the range
+        of lines a gas pocket meets (None if none).
         """
         if not self._paint:
-            return
+            return None
         # u(t) = (o + R (e + t d) - c) M = e' A + v + t d' A with A = R^T M, v = (o - c) M and
         # e' = (ex, ez), d' = (dx, dz) the in-plane line geometry (y = 0 in P). The quadratic's
         # coefficients are then per-ellipsoid 6-vectors times fixed per-line bases.
@@ -585,7 +589,7 @@ class UltrasoundSimulator:
         valid &= disc > 0  # inside the imaged depth)
         e_idx, l_idx = np.nonzero(valid)
         if e_idx.size == 0:
-            return
+            return None
         k0 = k0[e_idx, l_idx].astype(np.intp)
         k1 = k1[e_idx, l_idx].astype(np.intp)
         k1 += 1
@@ -606,6 +610,8 @@ class UltrasoundSimulator:
         top >>= shift
         painted = np.take(self._exp_tissue, top)
         np.copyto(labels[la:lb, sa:sb], painted, where=painted != 0)
+        gas_lines = l_idx[self._ell_gas[e_idx]]
+        return (int(gas_lines.min()), int(gas_lines.max()) + 1) if gas_lines.size else None
 
     def _frame_ribs(self, p: NDArray, d: NDArray, labels: NDArray[np.uint8], K: int) -> None:
         sel = cv2.inRange(d[:, :K], float(self._rib_lo), float(self._rib_hi))
@@ -647,9 +653,12 @@ class UltrasoundSimulator:
         # Interfaces (label changes along a line) are sparse: the specular terms are computed
         # only there, with flat indices ``fi`` of the sample just past each interface.
         S = self._S
-        j = np.flatnonzero(np.not_equal(labels[:, 1:], labels[:, :-1], out=ws.mask[:, 1:]))
-        if j.size:
-            fi = j + j // (S - 1) + 1
+        flat = labels.reshape(-1)
+        ne = np.not_equal(flat[1:], flat[:-1], out=ws.mask.reshape(-1)[1:])
+        ne[S - 1::S] = False  # (the last sample of a line vs the first of the next)
+        fi = np.flatnonzero(ne)
+        if fi.size:
+            fi += 1
             Zf = Z.reshape(-1)
             z1 = np.take(Zf, fi)
             z0 = np.take(Zf, fi - 1)
@@ -663,7 +672,7 @@ class UltrasoundSimulator:
             ga = np.take(cv2.Sobel(Z, cv2.CV_32F, 1, 0, dst=ws.sobel, ksize=3).reshape(-1), fi)
             ga *= self._inv_dz
             gl = np.take(cv2.Sobel(Z, cv2.CV_32F, 0, 1, dst=ws.sobel, ksize=3).reshape(-1), fi)
-            gl *= np.take(self._inv_rdtheta[0], fi % S)
+            gl *= np.take(self._inv_rdtheta_flat, fi)
             ga *= ga
             cos2 = ga / (ga + gl * gl + np.float32(1e-12))
             spec = r * cos2 * cos2 * np.float32(SPECULAR_GAIN)
@@ -672,7 +681,7 @@ class UltrasoundSimulator:
         integ = cv2.integral(loss, sum=ws.integ, sdepth=cv2.CV_32F)
         cum = cv2.subtract(integ[1:, 1:], integ[:-1, 1:], dst=ws.cum)
         cv2.scaleAdd(loss0, -0.5, cum, dst=cum)  # + alpha dz
-        if j.size:
+        if fi.size:
             cum.reshape(-1)[fi] -= log_t
         gain = cv2.exp(cum, dst=cum)
         gain *= coupling[:, None]
@@ -690,13 +699,14 @@ class UltrasoundSimulator:
         iq = ws.iq
         np.multiply(a, fv[..., 0], out=iq[..., 0])
         np.multiply(a, fv[..., 1], out=iq[..., 1])
-        if j.size:
+        if fi.size:
             iq.reshape(-1, 2)[fi, 0] += spec * np.take(gain.reshape(-1), fi)
         # Lens/matching-layer ring-down: a bright band just under the face on coupled lines
         # (an artefact of the probe, so it stays with the frame, not the tissue).
         kr = self._ring.size
         iq[:, :kr, 0] += self._ring[None, :] * coupling[:, None]
-        self._add_gas_reverb(labels, fv, gain, iq)
+        self._add_gas_reverb(labels, fv, gain, iq, (0, self._L) if self._gas_layer
+                             else ws.gas_rows)
         f = cv2.sepFilter2D(iq, cv2.CV_32F, self._k_ax, self._k_lat, dst=ws.psf,
                             borderType=cv2.BORDER_REFLECT_101)
         f += self._noise_iq
@@ -803,16 +813,18 @@ class UltrasoundSimulator:
         log_a[:, :K] += t
 
     def _add_gas_reverb(self, labels: NDArray[np.uint8], field: NDArray[np.float32],
-                        gain: NDArray[np.float32], iq: NDArray[np.float32]) -> None:
-        """Adds a decaying reverberation tail below the first gas hit of each line (in place)."""
-        if not self._has_gas:
+                        gain: NDArray[np.float32], iq: NDArray[np.float32],
+                        rows: tuple[int, int] | None) -> None:
+        """Adds a decaying reverberation tail below the first gas hit of each line (in place);
+        only lines ``rows[0]:rows[1]`` can meet gas."""
+        if rows is None:
             return
-        is_gas = labels == Tissue.BOWEL_GAS
+        is_gas = labels[rows[0]:rows[1]] == Tissue.BOWEL_GAS
         hit = is_gas.any(axis=-1)
         if not hit.any():
             return
-        l_idx = np.flatnonzero(hit)
-        first = np.argmax(is_gas[l_idx], axis=-1)
+        first = np.argmax(is_gas[hit], axis=-1)
+        l_idx = np.flatnonzero(hit) + rows[0]
         g0 = gain[l_idx, first]
         k = np.arange(self._S)[None, :] - first[:, None]
         tail = np.where(k > 0, np.exp(-k * (float(self._ds) / REVERB_LENGTH_M)), 0.0)
