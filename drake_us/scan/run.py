@@ -54,8 +54,9 @@ from drake_us.station import (
 from drake_us.station.patient import sample_placement_values
 from drake_us.station.visualization import make_meshcat, save_recording
 from drake_us.systems.controller import DIAGNOSTICS
+from drake_us.systems.episode_recorder import EpisodeRecorder
 from drake_us.systems.expert import AddExpertScanController, expert_habits
-from drake_us.systems.policies import ConstantPolicySystem
+from drake_us.systems.policies import AddMcScanController, ConstantPolicySystem
 from drake_us.systems.scan import (
     AddScanController,
     AddSkillScanController,
@@ -203,8 +204,10 @@ def demo_w(path: str | Path, volunteer: int, align_s: float = DEMO_ALIGN_S) -> l
 
 
 def build_scan_diagram(scenario, model, options: ScanOptions, meshcat=None,
-                       video_path: Path | None = None):
-    """(diagram, parts) with parts: station, systems, sinks, recorder, scenario.
+                       video_path: Path | None = None, episode_recorder: bool = False):
+    """(diagram, parts) with parts: station, systems, sinks, recorder, scenario and, with
+    ``episode_recorder``, ``episode_recorder`` (the per-frame arrays the examination scores
+    read: ``drake_us.systems.episode_recorder.EpisodeRecorder``; else None).
 
     The controller and the skill take their settings from ``scenario`` (its ``controller:`` and
     ``skill:`` sections), exactly as ``AddSkillScanController(..., scenario=...)`` does for any
@@ -222,15 +225,26 @@ def build_scan_diagram(scenario, model, options: ScanOptions, meshcat=None,
     builder.Connect(systems.controller.GetOutputPort("phase"), rec.GetInputPort("phase"))
     builder.Connect(systems.policy.GetOutputPort("stable"), rec.GetInputPort("stable"))
     builder.Connect(station.GetOutputPort("ft.wrench_T"), rec.GetInputPort("wrench_T"))
+    episode = None
+    if episode_recorder:
+        episode = builder.AddSystem(EpisodeRecorder(period, scenario.skill.encoder_offset_s))
+        episode.set_name("episode_recorder")
+        for src, dst in (("probe.pose_S", "probe_pose_S"), ("ultrasound.contact", "contact"),
+                         ("ultrasound.labels", "labels")):
+            builder.Connect(station.GetOutputPort(src), episode.GetInputPort(dst))
+        builder.Connect(systems.controller.GetOutputPort("phase"), episode.GetInputPort("phase"))
     diagram = builder.Build()
     diagram.set_name("closed_loop_scan")
     return diagram, {"station": station, "systems": systems, "sinks": sinks, "recorder": rec,
-                     "scenario": scenario}
+                     "scenario": scenario, "episode_recorder": episode}
 
 
 #: The policies a scan can run: the learned skill, the synthetic sonographer (reads the
-#: simulator's labels: an upper bound and a check of the scores) and holding still.
-POLICIES = ("skill", "expert", "hold")
+#: simulator's labels: an upper bound and a check of the scores), holding still and the
+#: paper's Monte-Carlo baseline of the skill model (best of N = 50 candidates per image).
+POLICIES = ("skill", "expert", "hold", "mc")
+#: The policies that need the skill model.
+MODEL_POLICIES = ("skill", "mc")
 #: The hold-still baseline's normal force (N).
 HOLD_FORCE_N = 10.0
 
@@ -251,6 +265,11 @@ def add_policy(builder, station, scenario, policy: str, model=None):
     ``.encoder`` for the skill)."""
     if policy == "skill":
         return AddSkillScanController(builder, station, model, scenario=scenario)
+    if policy == "mc":
+        if model is None or model.mc is None:
+            raise ScanError("--policy mc: the skill model has no MC baseline (mc.npz)")
+        return AddMcScanController(builder, station, model, scenario=scenario,
+                                   seed=scenario.random_seed)
     sup = scenario.controller.supervisor
     if policy == "expert":
         bmi = volunteer(scenario.volunteer).bmi
@@ -328,7 +347,7 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
     """Validates, builds, simulates, writes the outputs and returns the metrics."""
     _check_options(options)
     scenario = _load_scenario(options)
-    model = _load_model(scenario) if options.policy == "skill" else None
+    model = _load_model(scenario) if options.policy in MODEL_POLICIES else None
     out_dir = Path(options.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     notes: list[str] = []
@@ -541,8 +560,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress display")
     parser.add_argument("--policy", default="skill", choices=POLICIES,
                         help="what drives the controller: the learned skill (default), the "
-                             "synthetic sonographer (expert, reads the simulator's labels) or "
-                             "hold (hold the start pose at 10 N)")
+                             "synthetic sonographer (expert, reads the simulator's labels), "
+                             "hold (hold the start pose at 10 N) or mc (the model's Monte-Carlo "
+                             "baseline, N = 50)")
     parser.add_argument("--placement", default=None, metavar="SPEC",
                         help="start placement: 'case=I[,seed=S]' (case I of the examination "
                              "benchmark's seeded placements; 0 = nominal) or explicit "
