@@ -184,8 +184,8 @@ def draw_pictures(out_dir: Path, results: Sequence[dict], demos_data: str | None
             frac = np.where(total > 0, hit / np.maximum(total, 1), np.nan)
             ax.imshow(frac.T, origin="lower", cmap="viridis", vmin=0, vmax=1)
             ax.set_title(f"v{v} case {c}: {p}\ncoverage {r['coverage']:.2f}", fontsize=8)
-    fig.suptitle("Kidney seen along the beam (x cranial →, y ↑): fraction of each column "
-                 "within ±2 mm of a scan plane", fontsize=8)
+    fig.suptitle("Kidney seen along the beam (S x cranial →, S y ↑):\nfraction of each "
+                 "column within ±2 mm of a scan plane", fontsize=8)
     fig.tight_layout()
     paths.append(out_dir / "coverage.png")
     fig.savefig(paths[-1], dpi=90)

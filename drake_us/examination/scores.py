@@ -530,8 +530,10 @@ def aggregate(policy: str, episodes: Sequence[EpisodeScores]) -> dict:
 def format_table(rows: Sequence[dict], extras: Sequence[str] = ()) -> str:
     """A Markdown table of ``aggregate`` rows: rates and coverage in %, with their intervals."""
     def pct(v, ci):
-        return f"{100 * v:.0f} % [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]" if math.isfinite(v) \
-            else "–"
+        if not math.isfinite(v):
+            return "–"
+        return f"{100 * v:.0f} %" + (f" [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]"
+                                     if math.isfinite(ci[0]) else "")
 
     def num(v, ci, fmt="{:.2f}"):
         if not math.isfinite(v):
