@@ -24,11 +24,11 @@ def mc():
     return McBaseline(hidden=(16,), epochs=2, seed=0).fit(V, W)
 
 
-def _run(mc, seed, t=0.35):
+def _run(mc, seed, t=0.35, n=50):
     b = DiagramBuilder()
     feature = b.AddSystem(ConstantVectorSource(np.linspace(-1, 1, 8)))
     stamp = b.AddSystem(ConstantVectorSource([0.0]))
-    pol = b.AddSystem(McPolicySystem(mc, n_candidates=50, seed=seed))
+    pol = b.AddSystem(McPolicySystem(mc, n_candidates=n, seed=seed))
     b.Connect(feature.get_output_port(), pol.GetInputPort("feature"))
     b.Connect(stamp.get_output_port(), pol.GetInputPort("image_stamp_s"))
     d = b.Build()
@@ -40,7 +40,7 @@ def _run(mc, seed, t=0.35):
 
 
 def test_mc_policy_answers_from_the_pool_and_reproduces(mc):
-    a, b, other = _run(mc, 3), _run(mc, 3), _run(mc, 4)
+    a, b = _run(mc, 3), _run(mc, 3)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k])  # same seed, same run
     w = a["w_target"]
@@ -49,7 +49,11 @@ def test_mc_policy_answers_from_the_pool_and_reproduces(mc):
     assert np.min(np.abs(mc.pool_ - w).max(axis=1)) < 1e-9
     np.testing.assert_array_equal(a["q_SP_target"], w[:4])
     np.testing.assert_array_equal(a["wrench_target"], w[4:])
-    # the candidates are drawn from the seed (and the tick), not from a hidden generator
-    assert not np.array_equal(a["w_target"], other["w_target"])
+    # tick k draws from default_rng([seed, k]): with N = 1 the answer is that draw (ticks at
+    # 0.004, 0.104, 0.204, 0.304 s: the last is k = 3)
+    for seed in (3, 4):
+        one = _run(mc, seed, n=1)["w_target"]
+        idx = np.random.default_rng([seed, 3]).integers(0, mc.pool_.shape[0], size=(1, 1))
+        np.testing.assert_array_equal(one, mc.pool_[idx[0, 0]])
     with pytest.raises(ValueError, match="n_candidates"):
         McPolicySystem(mc, n_candidates=0)
