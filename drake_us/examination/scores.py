@@ -532,7 +532,10 @@ def format_table(rows: Sequence[dict], extras: Sequence[str] = ()) -> str:
     def pct(v, ci):
         if not math.isfinite(v):
             return "–"
-        return f"{100 * v:.0f} %" + (f" [{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]"
+        # a fraction's interval is shown within [0, 100] % (t intervals of few episodes
+        # reach past the ends)
+        lo, hi = max(0.0, ci[0]), min(1.0, ci[1])
+        return f"{100 * v:.0f} %" + (f" [{100 * lo:.0f}, {100 * hi:.0f}]"
                                      if math.isfinite(ci[0]) else "")
 
     def num(v, ci, fmt="{:.2f}"):
