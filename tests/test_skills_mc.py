@@ -73,3 +73,39 @@ def test_unfitted_and_bad_input():
     V, W = _data(50)
     with pytest.raises(PolicyError):
         McBaseline(epochs=1).fit(V, W[:40])
+
+
+def _best_of_n_errors(mc, V, W, ns, seed=3):
+    out = []
+    for n in ns:
+        w, _ = mc.predict(V, n_candidates=n, rng=np.random.default_rng([seed, n]))
+        out.append(float(np.mean(np.linalg.norm((w - W) / W.std(0).clip(1e-9), axis=1))))
+    return out
+
+
+def test_similarity_scorer_does_not_get_worse_with_more_samples():
+    V, W = _data(1600, seed=2)
+    mc = McBaseline(hidden=(64, 64), epochs=15, batch_size=128, seed=0,
+                    objective="similarity").fit(V[:1200], W[:1200])
+    err = _best_of_n_errors(mc, V[1200:], W[1200:], (10, 100, 1000))
+    assert err[2] <= err[0] and err[1] <= 1.05 * err[0], err
+    assert mc.loss_history_[-1] < mc.loss_history_[0]
+    # Its score ranks near misses: a small step from the truth scores above a big one.
+    s = mc.score(V[1200:1300], np.stack([W[1200:1300], W[1200:1300] + 0.5 * W.std(0)], 1))
+    assert np.mean(s[:, 0] > s[:, 1]) > 0.9
+
+
+def test_objective_is_a_setting_and_old_models_read_as_infonce(fitted):
+    mc, V, W = fitted
+    assert mc.objective == "similarity" and mc.settings()["objective"] == "similarity"
+    settings = {k: v for k, v in mc.settings().items()
+                if k not in ("objective", "hard_negatives", "hard_scale")}
+    old = McBaseline.from_arrays(settings, mc.get_params_arrays())
+    assert old.objective == "infonce"
+    with pytest.raises(PolicyError, match="objective"):
+        McBaseline(objective="ranking")
+    with pytest.raises(PolicyError, match="hard"):
+        McBaseline(hard_scale=(0.0, 1.0))
+    nce = McBaseline(hidden=(32,), epochs=2, batch_size=128, seed=0,
+                     objective="infonce").fit(V[:600], W[:600])
+    assert nce.loss_history_[-1] < nce.loss_history_[0]

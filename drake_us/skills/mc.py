@@ -1,13 +1,24 @@
 """The Monte Carlo (MC) baseline (DESIGN.md point 5): an MLP scorer plus sampling.
 
 The scorer ``s(v, w)`` says how well a candidate ``w = (p, f)`` (quaternion + wrench, SI units)
-fits an image feature ``v``. It is trained contrastively (InfoNCE): a batch of true pairs
-``(v_i, w_i)`` is cut into groups of ``group_size``; within a group every ``w_j, j != i`` is a
-mismatched candidate, and the loss is the cross-entropy of picking ``w_i`` among the group's
-candidates for ``v_i`` -- the choice made online. (Groups bound the cost: all-pairs scoring of a
-whole batch grows with its square.)
-Online, N candidates are drawn uniformly from the training ``w`` (the empirical training
-distribution) and the best-scoring one is returned; N is configurable (50 .. 10,000).
+fits an image feature ``v``. Online, N candidates are drawn uniformly from the training ``w``
+(the empirical training distribution) and the best-scoring one is returned; N is configurable
+(50 .. 10,000). Two training objectives (``objective``):
+
+- ``similarity`` (default; DESIGN.md point 5): the scorer regresses the negative squared
+  distance ``-|w_c - w_i|^2 / 10`` (standardised units) between a candidate ``w_c`` and the
+  true ``w_i`` of ``v_i``. The candidates of each true pair are ``group_size - 1`` other
+  training ``w`` of the batch plus ``hard_negatives`` near misses ``w_i + noise`` (noise scales
+  log-uniform in ``hard_scale``): it learns to rank near misses, not only to tell the true
+  pair from a random one. The optimal regressor is ``-E[|w_c - w|^2 | v]``, whose arg-max over
+  candidates is the candidate closest to the posterior mean, so best-of-N does not get worse as
+  N grows (it converges to the nearest pool point to that mean).
+- ``infonce`` (the earlier scorer, kept for comparison): the cross-entropy of picking ``w_i``
+  among its group's candidates (easy in-batch negatives). It learns roughly
+  ``log p(w|v) / p(w)``; its arg-max over many candidates favours tail values of ``w``, so
+  best-of-N degrades with N (measured, docs/results.md).
+
+(Groups bound the cost: all-pairs scoring of a whole batch grows with its square.)
 
 Inputs are standardised with the training mean/std. Inference runs in numpy with the first layer
 split into a ``v`` part (computed once per image) and a ``w`` part (one per candidate).
@@ -24,10 +35,11 @@ from drake_us.skills.policy import W_DIM, PolicyError, _as_matrix, canonical_w
 
 FloatArray = NDArray[np.float64]
 N_RANGE = (1, 100_000)
+OBJECTIVES = ("similarity", "infonce")
 
 
 class McBaseline:
-    """MLP scorer trained contrastively, and best-of-N sampling.
+    """MLP scorer of (v, w) pairs, and best-of-N sampling.
 
     Parameters:
         hidden: widths of the hidden layers (ReLU).
@@ -35,6 +47,10 @@ class McBaseline:
         epochs, batch_size, lr, weight_decay: training (AdamW) settings.
         group_size: candidates per contrastive choice (1 true + group_size - 1 mismatched).
         temperature: InfoNCE temperature.
+        objective: ``similarity`` (regressed negative squared distance, hard negatives) or
+            ``infonce`` (see the module docstring).
+        hard_negatives: near-miss candidates per true pair (``similarity``).
+        hard_scale: (low, high) standard deviations, in standardised units, of the near misses.
         max_pool: at most this many training ``w`` are kept as the candidate pool (evenly spaced).
         seed: seeds initialisation, batching and candidate sampling.
     """
@@ -42,7 +58,9 @@ class McBaseline:
     def __init__(self, hidden: tuple[int, ...] = (256, 64), n_candidates: int = 50,
                  epochs: int = 10, batch_size: int = 256, group_size: int = 32,
                  lr: float = 1e-3, weight_decay: float = 1e-4, temperature: float = 1.0,
-                 max_pool: int = 20000, seed: int = 0) -> None:
+                 max_pool: int = 20000, seed: int = 0, objective: str = "similarity",
+                 hard_negatives: int = 16, hard_scale: tuple[float, float] = (0.03, 1.0)
+                 ) -> None:
         self.hidden = tuple(int(h) for h in hidden)
         self.n_candidates = int(n_candidates)
         self.epochs = int(epochs)
@@ -55,6 +73,14 @@ class McBaseline:
         self.temperature = float(temperature)
         self.max_pool = int(max_pool)
         self.seed = int(seed)
+        if objective not in OBJECTIVES:
+            raise PolicyError(f"MC: objective must be one of {OBJECTIVES}, got {objective!r}")
+        self.objective = objective
+        self.hard_negatives = int(hard_negatives)
+        lo, hi = (float(x) for x in hard_scale)
+        if self.hard_negatives < 0 or not 0 < lo <= hi:
+            raise PolicyError("MC: hard_negatives must be >= 0 and 0 < hard_scale[0] <= [1]")
+        self.hard_scale = (lo, hi)
         self._fitted = False
         self._rng = np.random.default_rng(seed)
 
@@ -63,7 +89,8 @@ class McBaseline:
                 "epochs": self.epochs, "batch_size": self.batch_size,
                 "group_size": self.group_size, "lr": self.lr,
                 "weight_decay": self.weight_decay, "temperature": self.temperature,
-                "max_pool": self.max_pool, "seed": self.seed}
+                "max_pool": self.max_pool, "seed": self.seed, "objective": self.objective,
+                "hard_negatives": self.hard_negatives, "hard_scale": list(self.hard_scale)}
 
     def _build(self, v_dim: int) -> nn.Sequential:
         layers: list[nn.Module] = []
@@ -101,9 +128,12 @@ class McBaseline:
             total, count = 0.0, 0
             for s in range(0, n - bs + 1, bs):
                 idx = perm[s:s + bs].reshape(-1, g_size)
-                scores = self._pair_scores(net, vt[idx], wt[idx]) / self.temperature
-                loss = nn.functional.cross_entropy(scores.reshape(-1, g_size),
-                                                   torch.arange(g_size).repeat(idx.shape[0]))
+                if self.objective == "infonce":
+                    scores = self._pair_scores(net, vt[idx], wt[idx]) / self.temperature
+                    loss = nn.functional.cross_entropy(scores.reshape(-1, g_size),
+                                                       torch.arange(g_size).repeat(idx.shape[0]))
+                else:
+                    loss = self._similarity_loss(net, vt[idx], wt[idx], g)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
@@ -117,6 +147,30 @@ class McBaseline:
         self.pool_ = W[pool]
         self._fitted = True
         return self
+
+    def _similarity_loss(self, net: nn.Sequential, v: torch.Tensor, w: torch.Tensor,
+                         g: torch.Generator) -> torch.Tensor:
+        """Regress ``-|w_c - w_i|^2 / 10`` for in-group and near-miss candidates of each true
+        pair; ``v [G, n, dv]``, ``w [G, n, 10]`` standardised."""
+        scores = self._pair_scores(net, v, w)  # [G, n, n]
+        target = -((w[:, :, None, :] - w[:, None, :, :]) ** 2).sum(-1) / W_DIM
+        loss = ((scores - target) ** 2).mean()
+        if self.hard_negatives > 0:
+            gg, n, _ = w.shape
+            lo, hi = np.log(self.hard_scale[0]), np.log(self.hard_scale[1])
+            sig = torch.exp(lo + (hi - lo) * torch.rand(gg, n, self.hard_negatives, 1,
+                                                        generator=g))
+            noise = torch.randn(gg, n, self.hard_negatives, W_DIM, generator=g) * sig
+            cand = w[:, :, None, :] + noise  # [G, n, H, 10]
+            first = net[0]
+            dv = v.shape[-1]
+            h = (v @ first.weight[:, :dv].T)[:, :, None, :] + cand @ first.weight[:, dv:].T \
+                + first.bias
+            s_hard = net[1:](h).squeeze(-1)  # [G, n, H]
+            t_hard = -(noise ** 2).sum(-1) / W_DIM
+            # Both sets weigh alike: near misses are what arg-max over many samples must rank.
+            loss = 0.5 * loss + 0.5 * ((s_hard - t_hard) ** 2).mean()
+        return loss
 
     @staticmethod
     def _pair_scores(net: nn.Sequential, v: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -150,6 +204,8 @@ class McBaseline:
 
     @classmethod
     def from_arrays(cls, settings: dict, arrays: dict[str, np.ndarray]) -> McBaseline:
+        settings = dict(settings)
+        settings.setdefault("objective", "infonce")  # models saved before the objective existed
         mc = cls(**settings)
         need = {"v_mean", "v_scale", "w_mean", "w_scale", "pool", "v_dim"}
         missing = need - set(arrays)
