@@ -89,7 +89,7 @@ def test_config_validation():
     with pytest.raises(MaeConfigError, match="divisible"):
         MaeConfig(embed_dim=30, num_heads=4)
     with pytest.raises(MaeConfigError, match="feature"):
-        MaeConfig(feature="postnorm")
+        MaeConfig(feature="postnorm_sum")
     with pytest.raises(MaeConfigError, match="unknown"):
         MaeConfig.from_dict({"width": 3})
     assert MaeConfig.from_dict(TINY.to_dict()) == TINY
@@ -208,3 +208,65 @@ def test_loss_is_the_masked_patch_error_of_the_reconstruction(data):
     t = (t - t.mean(-1, keepdim=True)) / torch.sqrt(t.var(-1, keepdim=True, unbiased=False) + 1e-6)
     ref = ((gather_patches(rec, masked) - t) ** 2).mean()
     assert float(loss) == pytest.approx(float(ref), rel=1e-5)
+
+
+def _probe_r2(V, W, n_train, cols=(1, 6)):
+    probe = Ridge(alpha=1.0).fit(V[:n_train], W[:n_train])
+    pred = probe.predict(V[n_train:])
+    mse = ((pred - W[n_train:]) ** 2).mean(0)
+    base = ((W[n_train:] - W[:n_train].mean(0)) ** 2).mean(0)
+    return 1.0 - mse[list(cols)] / base[list(cols)]
+
+
+@pytest.mark.parametrize("mask", ["random", "fixed"])
+def test_auxiliary_head_makes_the_readout_feature_carry_w(data, mask):
+    images, W, _ = data
+    fixed = select_fixed_indices(images[:300])
+    wc = (W - W[:300].mean(0)) / np.where(W[:300].std(0) > 1e-9, W[:300].std(0), 1.0)
+    tc = MaeTrainConfig(epochs=4, batch_size=32, seed=0)
+    r2 = {}
+    for aux in (0.0, 1.0):
+        cfg = MaeConfig(**{**TINY.to_dict(), "feature": "readout", "aux_weight": aux,
+                           "train_mask": mask, "augment": 0.1})
+        model, hist = train_mae(images[:300], cfg, tc, progress=False, targets=wc[:300],
+                                fixed_indices=fixed)
+        assert all(np.isfinite(hist))
+        enc = MaeEncoder(model, fixed)
+        V = enc.features(images)
+        # The fast path computes the same readout as the module.
+        np.testing.assert_allclose(enc.feature_one(images[5]), V[5], rtol=1e-4, atol=1e-4)
+        r2[aux] = _probe_r2(V, W, 300)
+    assert hasattr(model, "aux_head")
+    assert np.all(r2[1.0] > 0.8), r2  # the head's linear target is in the feature (qx, fz)
+    assert r2[1.0].mean() > r2[0.0].mean(), r2
+
+
+def test_auxiliary_training_needs_targets_and_fixed_indices(data):
+    images = data[0][:64]
+    cfg = MaeConfig(**{**TINY.to_dict(), "feature": "readout", "aux_weight": 1.0})
+    tc = MaeTrainConfig(epochs=1, batch_size=32)
+    with pytest.raises(TrainingError, match="fixed_indices"):
+        train_mae(images, cfg, tc, progress=False, targets=np.zeros((64, 10)))
+    with pytest.raises(TrainingError, match="targets"):
+        train_mae(images, cfg, tc, progress=False, fixed_indices=np.arange(40))
+    with pytest.raises(TrainingError, match="targets must be"):
+        train_mae(images, cfg, tc, progress=False, targets=np.zeros((63, 10)),
+                  fixed_indices=np.arange(40))
+
+
+def test_postnorm_feature_is_the_degenerate_literal_reading(data):
+    images = data[0]
+    cfg = MaeConfig(**{**TINY.to_dict(), "feature": "postnorm"})
+    torch.manual_seed(0)
+    enc = MaeEncoder(MaskedAutoencoder(cfg), select_fixed_indices(images))
+    V = enc.features(images[:50])
+    # LayerNorm with its initial affine part (ones, zeros): every token sums to ~0.
+    assert float(np.abs(V).max()) < 1e-3
+    np.testing.assert_allclose(enc.feature_one(images[3]), V[3], atol=1e-4)
+
+
+def test_new_config_fields_are_validated():
+    for bad in ({"train_mask": "sometimes"}, {"aux_weight": -1.0}, {"augment": 2.0},
+                {"feature": "sum"}):
+        with pytest.raises(MaeConfigError):
+            MaeConfig(**{**TINY.to_dict(), **bad})

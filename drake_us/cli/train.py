@@ -12,6 +12,7 @@ import argparse
 import json
 import shutil
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 
@@ -38,19 +39,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     g = p.add_argument_group("MAE")
-    g.add_argument("--epochs", type=int, default=8)
-    g.add_argument("--batch-size", type=int, default=64)
-    g.add_argument("--lr", type=float, default=1e-3)
-    g.add_argument("--width", type=int, default=64, help="encoder width (default 64)")
-    g.add_argument("--depth", type=int, default=2, help="encoder blocks (default 2)")
-    g.add_argument("--heads", type=int, default=4)
-    g.add_argument("--decoder-width", type=int, default=64)
-    g.add_argument("--decoder-depth", type=int, default=1)
-    g.add_argument("--feature", choices=("prenorm", "decoder_embed"), default="prenorm",
-                   help="where the 40-D channel sum is taken (default prenorm)")
-    g.add_argument("--mae-max-images", type=int, default=16000,
-                   help="train the MAE on at most this many evenly spaced frames (default "
-                        "16000; 0 = all)")
+    g.add_argument("--epochs", type=int, default=None, help="default: the recipe")
+    g.add_argument("--batch-size", type=int, default=None, help="default: the recipe")
+    g.add_argument("--lr", type=float, default=None, help="default: the recipe")
+    g.add_argument("--width", type=int, default=None,
+                   help="encoder width (default: the recipe; the paper's tokens: 784)")
+    g.add_argument("--depth", type=int, default=None, help="encoder blocks")
+    g.add_argument("--heads", type=int, default=None, help="attention heads (encoder, decoder)")
+    g.add_argument("--decoder-width", type=int, default=None)
+    g.add_argument("--decoder-depth", type=int, default=None)
+    g.add_argument("--feature", default=None,
+                   help="where the 40-D channel sum is taken: readout, prenorm, postnorm, "
+                        "decoder_embed")
+    g.add_argument("--aux-weight", type=float, default=None,
+                   help="weight of the auxiliary w head (0: pure MAE)")
+    g.add_argument("--train-mask", default=None,
+                   help="visible patches while training: random (the paper) or fixed")
+    g.add_argument("--augment", type=float, default=None,
+                   help="gain jitter amplitude while training (0: none)")
+    g.add_argument("--mae-max-images", type=int, default=None,
+                   help="train the MAE on at most this many evenly spaced frames (0 = all)")
     g.add_argument("--checkpoint-dir", type=Path, default=None,
                    help="resumable checkpoints (default OUT/checkpoints, removed on success)")
     g.add_argument("--keep-checkpoints", action="store_true")
@@ -67,7 +75,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="K values for the BIC report, comma-separated ('' to skip)")
     g = p.add_argument_group("MC baseline")
     g.add_argument("--no-mc", action="store_true", help="do not train the MC baseline")
-    g.add_argument("--mc-epochs", type=int, default=10)
+    g.add_argument("--mc-epochs", type=int, default=None, help="default: the recipe")
+    g.add_argument("--mc-objective", choices=("similarity", "infonce"), default="similarity",
+                   help="scorer training (default similarity: regressed, hard negatives)")
     g.add_argument("--mc-candidates", type=int, default=50, help="default N (50..10000)")
     p.set_defaults(func=run)
 
@@ -77,11 +87,12 @@ def run(args: argparse.Namespace) -> int:
 
     from drake_us.cli import CliError
     from drake_us.demos.dataset import DatasetError, file_sha256
-    from drake_us.skills.mae import MaeConfig, MaeConfigError
+    from drake_us.skills import recipe
+    from drake_us.skills.mae import MaeConfigError
     from drake_us.skills.model import MANIFEST
     from drake_us.skills.pipeline import fit_skill_model, load_split_arrays
     from drake_us.skills.policy import PolicyError
-    from drake_us.skills.training import MaeTrainConfig, TrainingError, distributed_context
+    from drake_us.skills.training import TrainingError, distributed_context
 
     if args.threads is not None:
         if args.threads < 1:
@@ -91,16 +102,25 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--data {args.data}: no such file")
     if (args.out / MANIFEST).exists() and not args.overwrite:
         raise CliError(f"--out {args.out}: already holds a model (use --overwrite)")
+    if args.mae_max_images is None:
+        args.mae_max_images = recipe.MAE_MAX_IMAGES or 0
+    if args.mc_epochs is None:
+        args.mc_epochs = recipe.MC_EPOCHS
     if args.mae_max_images < 0:
         raise CliError(f"--mae-max-images must be >= 0, got {args.mae_max_images}")
     if not 1 <= args.mc_candidates <= 10_000:
         raise CliError(f"--mc-candidates must be in 1..10000, got {args.mc_candidates}")
     try:
-        mae_cfg = MaeConfig(embed_dim=args.width, depth=args.depth, num_heads=args.heads,
-                            decoder_dim=args.decoder_width, decoder_depth=args.decoder_depth,
-                            decoder_heads=args.heads, feature=args.feature)
-        mae_train = MaeTrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-                                   seed=args.seed)
+        over = {k: v for k, v in (
+            ("embed_dim", args.width), ("depth", args.depth), ("num_heads", args.heads),
+            ("decoder_heads", args.heads), ("decoder_dim", args.decoder_width),
+            ("decoder_depth", args.decoder_depth), ("feature", args.feature),
+            ("aux_weight", args.aux_weight), ("train_mask", args.train_mask),
+            ("augment", args.augment)) if v is not None}
+        mae_cfg = replace(recipe.MAE_RECIPE, **over)
+        tover = {k: v for k, v in (("epochs", args.epochs), ("batch_size", args.batch_size),
+                                   ("lr", args.lr)) if v is not None}
+        mae_train = replace(recipe.MAE_TRAIN_RECIPE, seed=args.seed, **tover)
     except (MaeConfigError, TrainingError) as e:
         raise CliError(str(e)) from None
     try:
@@ -124,7 +144,8 @@ def run(args: argparse.Namespace) -> int:
                            "reg_covar": args.reg_covar, "m_sigma": args.m_sigma,
                            "reading": args.reading,
                            "condition_on_state": args.condition_on_state},
-            mc_kwargs={"epochs": args.mc_epochs, "n_candidates": args.mc_candidates},
+            mc_kwargs={"epochs": args.mc_epochs, "n_candidates": args.mc_candidates,
+                       "objective": args.mc_objective, "hidden": recipe.MC_HIDDEN},
             train_mc=not args.no_mc, mae_max_images=args.mae_max_images or None,
             bic_ks=args.bic_ks,
             checkpoint_dir=ck, resume=not args.no_resume, progress=progress,

@@ -11,9 +11,24 @@ of 40 patch indices stored with the weights, and each token's channels are summe
 Summing after the encoder's final LayerNorm gives (almost) the LayerNorm bias sum for every token,
 a constant; so the sum is taken where it carries information:
 
-- ``prenorm``: the sum of the residual stream before the final norm (default);
+- ``prenorm``: the sum of the residual stream before the final norm (the config default, a
+  pure MAE; the training defaults are in docs/skills.md);
+- ``postnorm``: the sum after the final norm, the paper read literally (degenerate: kept only
+  as the ablation that shows it);
 - ``decoder_embed``: the sum of the decoder's learned input projection of the normed tokens,
-  i.e. a learned linear read-out that the reconstruction loss trains.
+  i.e. a learned linear read-out that the reconstruction loss trains;
+- ``readout``: a learned linear read-out of each normed token, ``u · LN(h_i) + c``
+  (a weighted channel sum, one ``u`` shared by the 40 tokens).
+
+**Auxiliary head** (``aux_weight > 0``): the reconstruction alone does not make the 40 values
+carry the probe's pose (measured: docs/skills.md). While training, the 40-D feature of the
+fixed inference patch set also feeds a linear head that predicts the standardised ``w``
+(quaternion + wrench) of the frame, and ``aux_weight`` times its mean squared error is added to
+the reconstruction loss. The head is training-only, like the decoder; the feature is still
+computed from the image alone. ``train_mask``: ``random`` (the paper: 40 random patches per
+image for the reconstruction, the aux feature from a second encoder pass on the fixed set) or
+``fixed`` (the fixed set for both: one pass). ``augment``: per-image gain jitter ``1 ± a`` of
+the pixel values while training.
 
 Pixel values enter as ``image / 255``. Sizes are configurable (:class:`MaeConfig`).
 """
@@ -41,7 +56,9 @@ from drake_us.skills.patches import (
     random_keep_indices,
 )
 
-FEATURE_MODES = ("prenorm", "decoder_embed")
+FEATURE_MODES = ("readout", "prenorm", "postnorm", "decoder_embed")
+TRAIN_MASKS = ("random", "fixed")
+W_DIM = 10  # the auxiliary head's target: quaternion (w, x, y, z) + wrench
 
 
 class MaeConfigError(ValueError):
@@ -58,6 +75,9 @@ class MaeConfig:
     num_kept: patches kept per image (the paper: 40 of 64); also the feature dimension.
     norm_pix_loss: reconstruct per-patch standardised pixels (MAE paper's better variant).
     feature: where the channel sum is taken, one of ``FEATURE_MODES``.
+    aux_weight: weight of the auxiliary w-prediction loss (0: pure MAE, no head).
+    train_mask: ``random`` or ``fixed`` visible patches while training (module docstring).
+    augment: amplitude ``a`` of the per-image gain jitter while training (0: none).
     """
 
     embed_dim: int = 64
@@ -70,6 +90,9 @@ class MaeConfig:
     num_kept: int = NUM_KEPT
     norm_pix_loss: bool = True
     feature: str = "prenorm"
+    aux_weight: float = 0.0
+    train_mask: str = "random"
+    augment: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("embed_dim", "depth", "num_heads", "decoder_dim", "decoder_depth",
@@ -93,6 +116,13 @@ class MaeConfig:
         if self.feature not in FEATURE_MODES:
             raise MaeConfigError(f"MaeConfig.feature: expected one of {FEATURE_MODES}, got "
                                  f"{self.feature!r}")
+        if self.train_mask not in TRAIN_MASKS:
+            raise MaeConfigError(f"MaeConfig.train_mask: expected one of {TRAIN_MASKS}, got "
+                                 f"{self.train_mask!r}")
+        for name, hi in (("aux_weight", 1e3), ("augment", 0.9)):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= v <= hi:
+                raise MaeConfigError(f"MaeConfig.{name}: expected 0..{hi:g}, got {v!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -163,6 +193,10 @@ class MaskedAutoencoder(nn.Module):
             for _ in range(cfg.decoder_depth))
         self.decoder_norm = nn.LayerNorm(cfg.decoder_dim, eps=1e-6)
         self.decoder_pred = nn.Linear(cfg.decoder_dim, PATCH_DIM)
+        if cfg.feature == "readout":
+            self.readout = nn.Linear(cfg.embed_dim, 1)
+        if cfg.aux_weight > 0:
+            self.aux_head = nn.Linear(cfg.num_kept, W_DIM)  # training only
         self._init_weights()
 
     def _init_weights(self) -> None:
@@ -187,8 +221,13 @@ class MaskedAutoencoder(nn.Module):
 
     def channel_sum(self, tokens: torch.Tensor) -> torch.Tensor:
         """Pre-norm tokens ``[B, n, D]`` -> the feature ``[B, n]`` (config.feature says where)."""
-        if self.config.feature == "prenorm":
+        mode = self.config.feature
+        if mode == "prenorm":
             return tokens.sum(-1)
+        if mode == "postnorm":
+            return self.norm(tokens).sum(-1)
+        if mode == "readout":
+            return self.readout(self.norm(tokens)).squeeze(-1)
         return self.decoder_embed(self.norm(tokens)).sum(-1)
 
     def features(self, patches: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -211,27 +250,63 @@ class MaskedAutoencoder(nn.Module):
             full = blk(full)
         return self.decoder_norm(full)
 
-    def forward(self, images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    def forward(self, images: torch.Tensor, generator: torch.Generator,
+                targets: torch.Tensor | None = None, fixed: torch.Tensor | None = None
+                ) -> torch.Tensor:
         """The training loss (so DistributedDataParallel can wrap the model); see :meth:`loss`."""
-        return self.loss(images, generator)
+        return self.loss(images, generator, targets, fixed)
 
-    def loss(self, images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-        """Reconstruction loss of a batch ``[B, 224, 224]`` (uint8 or float in 0..255).
+    def loss(self, images: torch.Tensor, generator: torch.Generator,
+             targets: torch.Tensor | None = None, fixed: torch.Tensor | None = None
+             ) -> torch.Tensor:
+        """Training loss of a batch ``[B, 224, 224]`` (uint8 or float in 0..255).
 
-        40 (``num_kept``) patches per image are kept at random (``generator`` draws the masks, so
-        a seeded generator makes training reproducible); MSE over the masked patches only.
+        Reconstruction: 40 (``num_kept``) patches per image are kept at random (``generator``
+        draws the masks and the gain jitter, so a seeded generator makes training
+        reproducible; with ``train_mask="fixed"`` the ``fixed`` set is kept), MSE over the
+        masked patches only. With ``aux_weight > 0`` (then ``targets [B, 10]``, standardised
+        ``w``, and ``fixed [num_kept]`` are required) plus ``aux_weight`` times the MSE of the
+        auxiliary head's prediction of ``targets`` from the feature of the ``fixed`` patches.
         """
-        x = patchify(images.float() / 255.0)
-        keep, masked = random_keep_indices(x.shape[0], generator, self.config.num_kept)
+        cfg = self.config
+        x = images.float() / 255.0
+        if cfg.augment > 0:
+            gain = 1.0 + cfg.augment * (2.0 * torch.rand(x.shape[0], 1, 1, generator=generator)
+                                        - 1.0)
+            x = (x * gain.to(x.device)).clamp_(0.0, 1.0)
+        x = patchify(x)
+        b = x.shape[0]
+        if cfg.train_mask == "fixed" or cfg.aux_weight > 0:
+            if fixed is None:
+                raise ValueError("MAE loss: train_mask='fixed' or aux_weight > 0 needs the fixed "
+                                 "patch indices")
+            fixed = fixed.to(x.device)
+        if cfg.train_mask == "fixed":
+            keep = fixed.reshape(1, -1).expand(b, -1)
+            rest = torch.ones(NUM_PATCHES, dtype=torch.bool, device=x.device)
+            rest[fixed] = False
+            masked = torch.nonzero(rest).reshape(1, -1).expand(b, -1)
+        else:
+            keep, masked = random_keep_indices(b, generator, cfg.num_kept)
+            keep, masked = keep.to(x.device), masked.to(x.device)
         tokens = self.encode(gather_patches(x, keep), keep)
         # Only masked patches enter the loss: project just those tokens to pixels.
         pred = self.decoder_pred(gather_patches(self._decode(tokens, keep), masked))
         target = gather_patches(x, masked)
-        if self.config.norm_pix_loss:
+        if cfg.norm_pix_loss:
             mean = target.mean(-1, keepdim=True)
             var = target.var(-1, keepdim=True, unbiased=False)
             target = (target - mean) / torch.sqrt(var + 1e-6)
-        return F.mse_loss(pred, target)
+        loss = F.mse_loss(pred, target)
+        if cfg.aux_weight > 0:
+            if targets is None:
+                raise ValueError("MAE loss: aux_weight > 0 needs the targets (standardised w)")
+            if cfg.train_mask != "fixed":
+                tokens = self.encode(x[:, fixed], fixed)
+            feat = self.channel_sum(tokens)
+            loss = loss + cfg.aux_weight * F.mse_loss(self.aux_head(feat),
+                                                      targets.to(feat.dtype))
+        return loss
 
 
 class MaeEncoder:
@@ -273,10 +348,15 @@ class MaeEncoder:
                     b.norm1.weight, b.norm1.bias, b.qkv.weight.T, b.qkv.bias, b.proj.weight.T,
                     b.proj.bias, b.norm2.weight, b.norm2.bias, b.fc1.weight.T, b.fc1.bias,
                     b.fc2.weight.T, b.fc2.bias)))
+            g, bn = m.norm.weight.detach(), m.norm.bias.detach()
             if cfg.feature == "decoder_embed":
-                self._readout = (m.norm.weight.detach(), m.norm.bias.detach(),
-                                 m.decoder_embed.weight.sum(0).detach(),
+                self._readout = (g, bn, m.decoder_embed.weight.sum(0).detach(),
                                  float(m.decoder_embed.bias.sum()))
+            elif cfg.feature == "readout":
+                self._readout = (g, bn, m.readout.weight[0].detach().contiguous(),
+                                 float(m.readout.bias[0]))
+            elif cfg.feature == "postnorm":
+                self._readout = (g, bn, torch.ones(cfg.embed_dim), 0.0)
             else:
                 self._readout = None
         self._heads, self._dim = cfg.num_heads, cfg.embed_dim

@@ -20,7 +20,7 @@ from drake_us.skills.mae import MaeConfig, MaeEncoder
 from drake_us.skills.mc import McBaseline
 from drake_us.skills.model import SkillModel
 from drake_us.skills.patches import select_fixed_indices
-from drake_us.skills.policy import GmmSkillPolicy, bic_scan, make_transitions
+from drake_us.skills.policy import GmmSkillPolicy, bic_scan, canonical_w, make_transitions
 from drake_us.skills.training import MaeTrainConfig, TrainingError, train_mae
 
 
@@ -94,14 +94,24 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     sel = np.arange(n)
     if mae_max_images is not None and n > mae_max_images:
         sel = np.linspace(0, n - 1, mae_max_images).astype(np.int64)
+    # The inference patch set is chosen first: the auxiliary head trains on its feature.
+    fixed = select_fixed_indices(images, mae_config.num_kept, method=fixed_patches,
+                                 seed=mae_train.seed)
+    targets = None
+    if mae_config.aux_weight > 0:
+        wc = canonical_w(w)
+        sd = wc.std(0)
+        targets = ((wc - wc.mean(0)) / np.where(sd > 1e-9, sd, 1.0))[sel]
     model, history = train_mae(images[sel], mae_config, mae_train, checkpoint_dir=checkpoint_dir,
-                               resume=resume, progress=progress, device=device)
+                               resume=resume, progress=progress, device=device,
+                               targets=targets, fixed_indices=fixed)
     rank, _ = distributed_context(device)
     if rank != 0:
         return None
     model = model.cpu()
     report["mae"] = {"n_images": int(sel.size), "loss_per_epoch": history,
-                     "seconds": time.perf_counter() - t0, **mae_train.to_dict()}
+                     "seconds": time.perf_counter() - t0, **mae_train.to_dict(),
+                     "config": mae_config.to_dict()}
 
     def say(msg: str) -> None:
         if progress:
@@ -110,8 +120,6 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     say(f"MAE done ({sel.size} images, final loss {history[-1]:.4f}); features of {n} frames")
 
     t1 = time.perf_counter()
-    fixed = select_fixed_indices(images, mae_config.num_kept, method=fixed_patches,
-                                 seed=mae_train.seed)
     encoder = MaeEncoder(model, fixed)
     V = encoder.features(images)
     report["features"] = {"seconds": time.perf_counter() - t1, "fixed_patches": fixed_patches,

@@ -108,17 +108,36 @@ def load_checkpoint(path: Path) -> dict:
 
 def train_mae(images: NDArray[np.uint8], config: MaeConfig | None = None,
               train: MaeTrainConfig | None = None, checkpoint_dir: str | Path | None = None,
-              resume: bool = True, progress: bool = True, device: str = "cpu"
+              resume: bool = True, progress: bool = True, device: str = "cpu",
+              targets: NDArray | None = None, fixed_indices: NDArray | None = None
               ) -> tuple[MaskedAutoencoder, list[float]]:
     """Train an MAE on ``images [N, 224, 224]`` uint8; returns ``(model in eval mode, history)``.
 
-    ``history`` holds the mean masked-patch loss of each epoch (all ranks averaged).
+    ``history`` holds the mean training loss of each epoch (all ranks averaged): the
+    masked-patch loss, plus ``aux_weight`` times the auxiliary loss when the config has one.
+    ``targets [N, 10]`` (standardised ``w`` of each image) and ``fixed_indices`` (the inference
+    patch set) are needed when ``config.aux_weight > 0`` or ``config.train_mask == "fixed"``.
     With ``checkpoint_dir``, a checkpoint is written after every epoch and, if ``resume`` and
     one exists for the same configuration, training continues from it.
     """
+    from drake_us.skills.patches import check_fixed_indices
+
     config = config or MaeConfig()
     train = train or MaeTrainConfig()
     imgs = check_images(images)
+    fixed_t = None
+    if config.aux_weight > 0 or config.train_mask == "fixed":
+        if fixed_indices is None:
+            raise TrainingError("aux_weight > 0 or train_mask='fixed' needs fixed_indices")
+        fixed_t = torch.from_numpy(check_fixed_indices(fixed_indices, config.num_kept))
+    targets_np = None
+    if config.aux_weight > 0:
+        if targets is None:
+            raise TrainingError("aux_weight > 0 needs targets (standardised w per image)")
+        targets_np = np.asarray(targets, dtype=np.float32)
+        if targets_np.shape != (imgs.shape[0], 10) or not np.all(np.isfinite(targets_np)):
+            raise TrainingError(f"targets must be finite [{imgs.shape[0]}, 10], got "
+                                f"{targets_np.shape}")
     rank, world = distributed_context(device)
     n = imgs.shape[0]
     bs = min(train.batch_size, n // world)
@@ -175,7 +194,8 @@ def train_mae(images: NDArray[np.uint8], config: MaeConfig | None = None,
             lo = (i * world + rank) * bs
             idx = np.sort(perm[lo:lo + bs].numpy())
             batch = torch.from_numpy(imgs[idx]).to(device)
-            loss = net(batch, mask_gen)
+            tgt = None if targets_np is None else torch.from_numpy(targets_np[idx]).to(device)
+            loss = net(batch, mask_gen, tgt, fixed_t)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

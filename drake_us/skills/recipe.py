@@ -1,0 +1,21 @@
+"""The training recipe: the one set of defaults that ``drake-us train`` (the shipped model) and
+``drake-us evaluate`` (every task's models) both use, so the published tables describe the
+shipped model's recipe. docs/skills.md says how each value was chosen (measured ablations).
+
+Within the paper's recipe: 8x8 patches of 28x28, 40 visible, a 40-D image feature, GMM K = 16
+on 50-D nodes. The encoder is narrower than the paper's 784-channel tokens (docs/skills.md:
+the ablation and its speed).
+"""
+
+from __future__ import annotations
+
+from drake_us.skills.mae import MaeConfig
+from drake_us.skills.training import MaeTrainConfig
+
+MAE_RECIPE = MaeConfig(embed_dim=64, depth=2, num_heads=4, decoder_dim=64, decoder_depth=1,
+                       decoder_heads=4, feature="readout", aux_weight=1.0, train_mask="random",
+                       augment=0.1)
+MAE_TRAIN_RECIPE = MaeTrainConfig(epochs=6, batch_size=64, lr=1e-3)
+MAE_MAX_IMAGES: int | None = 8000  # evenly spaced training frames the MAE sees (None: all)
+MC_EPOCHS = 20
+MC_HIDDEN = (128, 128)
