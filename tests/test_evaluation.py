@@ -155,25 +155,89 @@ def _fake_task(task: str, rng: np.random.Generator, gmm_scale: float, n: int = 2
                          fps_frames=10) for N in (50, 500, 5000)]
     rows += [MethodResult(f"gmm_{m}sigma_mass", "GMM (mass)", f"{m}-sigma region",
                           errs(gmm_scale), 300.0, 20, 0.1 * m, 0.1 * m) for m in (1, 2, 3)]
+    rows.append(MethodResult("knn_pixels", "reference", "k-NN (k=10) on 32x32 pixels",
+                             errs(0.6)))
     rows.append(MethodResult("mean", "baseline", "training mean", errs(1.5)))
     state = [MethodResult("next_hold", "next step", "hold w_t", errs(0.1))]
-    info = {"task": task, "test_demos": [[1, 5]], "test_frames": n, "mc_error_frames": n,
+    info = {"task": task, "test_demos": [[1, 5]], "test_frames": 2 * n, "eval_frames": n,
+            "coverage": {"mass": {"3": {"nominal": 0.9973, "held_out_true": 0.8,
+                                        "train_true": 0.99, "at_gmr_prediction": 0.97}}},
             "timing_frames": 20, "train_frames": 800, "train_seconds": 1.0,
             "models_reused": False, "model_key": "k", "evaluate_seconds": 1.0,
             "unstable_fraction_train": {"mass": {"3": 0.01}}}
     return TaskResult(task, rows, state, info)
 
 
-def test_checks_detect_who_wins_and_mc_fps_scaling():
+def test_checks_compare_like_with_like_paired():
     rng = np.random.default_rng(1)
     better = _fake_task("intra-patient", rng, 0.3)
     worse = _fake_task("inter-bmi", rng, 3.0)
     c = checks([better, worse])
-    assert c["intra-patient"]["gmm_beats_every_mc_pose"]
-    assert c["intra-patient"]["gmm_beats_every_mc_force"]
-    assert not c["inter-bmi"]["gmm_beats_every_mc_pose"]
+    for m in (1, 2, 3):
+        row = c["intra-patient"]["rows"][f"gmm_{m}sigma_mass"]
+        for e in ("pose", "force", "torque"):
+            x = row[e]
+            assert x["verdict"] == "better" and x["diff"] < 0 and x["p"] < 1e-6
+            mc_means = {r.key: float(r.errors[e].mean()) for r in better.rows
+                        if r.family == "MC"}
+            assert x["best_mc"] == min(mc_means, key=mc_means.get)
+            assert x["at_or_below_knn_pixels"]  # 0.3 x vs 0.6 x
+        assert c["inter-bmi"]["rows"][f"gmm_{m}sigma_mass"]["pose"]["verdict"] == "worse"
+        assert not c["inter-bmi"]["rows"][f"gmm_{m}sigma_mass"]["pose"][
+            "at_or_below_knn_pixels"]
     assert c["intra-patient"]["mc_fps_loglog_slope"] == pytest.approx(-1.0)
     assert c["intra-patient"]["gmm_fps_min"] == 300.0
+    # MC rows drawn from one distribution: larger N is no different (a tie, not a verdict).
+    assert set(c["intra-patient"]["mc_largest_vs_smallest_n"]) == {"pose", "force", "torque"}
+
+
+def test_paired_compare_sees_a_small_consistent_shift_and_no_shift():
+    from drake_us.evaluation.report import _verdict, paired_compare
+
+    rng = np.random.default_rng(0)
+    a = rng.gamma(2.0, 5.0, 500)
+    c = paired_compare(a - 0.2, a + rng.normal(0, 0.05, 500))
+    assert _verdict(c) == "better" and c["ci_high"] < 0
+    c = paired_compare(a, a + rng.normal(0, 1.0, 500))
+    assert _verdict(c) == "tie" and c["ci_low"] < 0 < c["ci_high"]
+    assert paired_compare(a, a)["p"] == 1.0
+
+
+def test_knn_reference_and_downsampling():
+    from drake_us.evaluation.reference import downsample32, knn_predict, paper_ratios
+
+    img = np.zeros((2, 224, 224), np.uint8)
+    img[0, :7, :7] = 70
+    img[1, 7:14, :] = 255
+    x = downsample32(img)
+    assert x.shape == (2, 1024) and x[0, 0] == pytest.approx(70.0) and x[0, 1] == 0
+    assert np.all(x[1, 32:64] == 255) and x[1].sum() == pytest.approx(255 * 32)
+    with pytest.raises(ValueError, match="224"):
+        downsample32(np.zeros((1, 100, 100), np.uint8))
+    rng = np.random.default_rng(0)
+    tx = rng.normal(size=(50, 3))
+    q = np.c_[np.ones(50), 0.05 * rng.normal(size=(50, 3))]
+    tw = np.c_[q / np.linalg.norm(q, axis=1, keepdims=True), rng.normal(size=(50, 6))]
+    pred = knn_predict(tx, tw, tx[:5] + 1e-6, k=1)
+    np.testing.assert_allclose(pred, tw[:5], atol=1e-9)
+    pred3 = knn_predict(tx, tw, tx[:1], k=3)
+    d = np.linalg.norm(tx - tx[0], axis=1)
+    near = np.argsort(d)[:3]
+    np.testing.assert_allclose(pred3[0, 4:], tw[near, 4:].mean(0))
+    assert np.linalg.norm(pred3[0, :4]) == pytest.approx(1.0)
+    r = paper_ratios("Table I (summary of five tasks)")
+    assert r["pose"] == pytest.approx(20.61 / 23.63) and r["pose_best_mc_n"] == 5000
+    assert r["force"] == pytest.approx(1.21 / 1.87)
+
+
+def test_default_model_cache_stays_out_of_docs(tmp_path):
+    from pathlib import Path
+
+    from drake_us.cli.evaluate import DEFAULT_OUT, DOCS_MODELS, default_models_dir
+
+    assert default_models_dir(tmp_path / "docs" / "results") == DOCS_MODELS
+    assert default_models_dir(tmp_path / "out") == tmp_path / "out" / "models"
+    assert "docs" not in DEFAULT_OUT.parts and DEFAULT_OUT == Path("runs/evaluate")
 
 
 def test_pooled_rows_concatenate_frames_and_weight_fractions():
@@ -198,12 +262,13 @@ def test_writers_produce_tables_csv_json_and_pictures(tmp_path):
     assert "| MC | 50 samples |" in md and "| GMM (mass) | 1-sigma region |" in md
     assert "Unstable (adapted)" in md and "10.0 %" in md
     text = write_summary(tmp_path, tasks, {"command": "test"})
-    assert "All tasks" in text and "Against the paper's expectations" in text
+    assert "All tasks" in text and "Like with like" in text and "Beside the paper" in text
+    assert "measured coverage" in md and "99.73 %" in md and "80.0 %" in md
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["tasks"] == ["intra-patient", "inter-gender"]
     assert summary["pooled"][0]["n_frames"] == 400
     lines = (tmp_path / "summary.csv").read_text().splitlines()
     assert lines[0].startswith("task,key,family")
-    assert sum(line.startswith("all,") for line in lines) == 8  # 7 rows + 1 state row
+    assert sum(line.startswith("all,") for line in lines) == 9  # 8 rows + 1 state row
     with np.load(tmp_path / "intra-patient" / "errors.npz", allow_pickle=False) as z:
         assert z["mc_50__pose"].shape == (200,)

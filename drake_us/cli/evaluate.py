@@ -1,11 +1,14 @@
 """``drake-us evaluate``: the paper's five tasks, MC vs GMM, tables, boxplots, t-SNE.
 
+    drake-us evaluate --data data/benchmark.h5 --tasks all            # -> runs/evaluate
     drake-us evaluate --data data/benchmark.h5 --tasks all --out docs/results
-    drake-us evaluate --quick --out out/eval-quick          # small generated set (CI)
+    drake-us evaluate --quick                  # small generated set (CI) -> runs/evaluate
 
 Per task, models (MAE + GMM policy + MC baseline, and the state-conditioned policy) are trained
-on the task's training frames only, or reused from the cache (``--models``, default OUT/models)
-when data set, task and training settings match. docs/results.md describes every output.
+on the task's training frames only, or reused from the cache (``--models``) when data set, task
+and training settings match. The cache defaults to OUT/models, or to runs/eval-models when OUT
+lies inside a docs/ directory (models are not documentation). Both paths are printed.
+docs/results.md describes every output.
 """
 
 from __future__ import annotations
@@ -14,6 +17,14 @@ import argparse
 import sys
 from dataclasses import replace
 from pathlib import Path
+
+DEFAULT_OUT = Path("runs/evaluate")
+DOCS_MODELS = Path("runs/eval-models")
+
+
+def default_models_dir(out: Path) -> Path:
+    """OUT/models, unless OUT lies inside a ``docs`` directory: then runs/eval-models."""
+    return DOCS_MODELS if "docs" in out.resolve().parts else out / "models"
 
 
 def _ints(s: str) -> tuple[int, ...]:
@@ -45,9 +56,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tasks", default="all",
                    help="'all' or comma-separated task names (intra-patient, inter-patient, "
                         "inter-gender, inter-age, inter-bmi)")
-    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                   help=f"output directory (default {DEFAULT_OUT})")
     p.add_argument("--models", type=Path, default=None,
-                   help="model cache directory (default OUT/models)")
+                   help=f"model cache directory (default OUT/models; {DOCS_MODELS} when OUT is "
+                        "inside docs/)")
     p.add_argument("--quick", action="store_true",
                    help="small generated set, small training, N in 50,200,1000 (CI)")
     p.add_argument("--retrain", action="store_true", help="ignore cached models")
@@ -65,6 +78,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--state-components", type=int, default=None,
                    help="K of the state-conditioned policy")
     g.add_argument("--mc-epochs", type=int, default=None, help="MC scorer epochs")
+    g.add_argument("--mc-objective", choices=("similarity", "infonce"), default=None,
+                   help="MC scorer training (default similarity: hard negatives)")
+    g.add_argument("--width", type=int, default=None, help="MAE encoder width")
+    g.add_argument("--depth", type=int, default=None, help="MAE encoder blocks")
+    g.add_argument("--feature", default=None,
+                   help="where the 40-D channel sum is taken: readout, prenorm, postnorm, "
+                        "decoder_embed")
+    g.add_argument("--aux-weight", type=float, default=None,
+                   help="weight of the auxiliary w head while training the MAE (0: pure MAE)")
+    g.add_argument("--train-mask", default=None,
+                   help="visible patches while training: random (paper) or fixed")
+    g.add_argument("--augment", type=float, default=None, help="gain jitter amplitude")
     g = p.add_argument_group("measurement")
     g.add_argument("--mc-samples", type=_ints, default=None,
                    help="MC N values (default 50,100,200,500,1000,2000,5000,10000)")
@@ -72,8 +97,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--fps-frames", type=int, default=None, help="frames timed per method")
     g.add_argument("--mc-fps-budget", type=int, default=None,
                    help="MC timing frames = max(min, budget // N), at most --fps-frames")
-    g.add_argument("--mc-error-frames", type=int, default=None,
-                   help="MC errors on at most this many test frames (0: all)")
+    g.add_argument("--eval-frames", type=int, default=None,
+                   help="every method's errors on the same at most this many evenly spaced "
+                        "test frames (0: all; default 2000)")
+    g.add_argument("--no-knn", action="store_true",
+                   help="skip the k-NN references (pixels, features)")
     g.add_argument("--tsne-nodes", type=int, default=None, help="nodes in tsne.png (0: none)")
     g.add_argument("--no-state", action="store_true",
                    help="skip the state-conditioned policy (beyond the paper)")
@@ -108,16 +136,26 @@ def run(args: argparse.Namespace) -> int:
             mt = MaeTrainConfig(**{**mt.to_dict(),
                                    **({"epochs": args.epochs} if args.epochs is not None else {}),
                                    **({"seed": args.seed} if args.seed is not None else {})})
-        mef = args.mc_error_frames
+        mae_over = {k: v for k, v in (("embed_dim", args.width), ("depth", args.depth),
+                                      ("feature", args.feature),
+                                      ("aux_weight", args.aux_weight),
+                                      ("train_mask", args.train_mask),
+                                      ("augment", args.augment)) if v is not None}
+        mae = replace(train.mae, **mae_over) if mae_over else None
+        ef = args.eval_frames
         train, measure = with_overrides(
-            train, measure, mae_train=mt, mae_max_images=args.mae_max_images,
+            train, measure, mae=mae, mae_train=mt, mae_max_images=args.mae_max_images,
             components=args.components, n_init=args.n_init, reg_covar=args.reg_covar,
             state_components=args.state_components, mc_epochs=args.mc_epochs,
+            mc_objective=args.mc_objective,
             mc_samples=args.mc_samples, sigmas=args.sigmas, fps_frames=args.fps_frames,
             mc_fps_budget=args.mc_fps_budget, tsne_nodes=args.tsne_nodes,
-            state_variant=False if args.no_state else None)
-        if mef is not None:  # 0 means every test frame (None in the settings)
-            measure = replace(measure, mc_error_frames=mef if mef > 0 else None)
+            state_variant=False if args.no_state else None,
+            knn=False if args.no_knn else None)
+        if ef is not None:  # 0 means every test frame (None in the settings)
+            if ef < 0:
+                raise SettingsError(f"--eval-frames must be >= 0, got {ef}")
+            measure = replace(measure, eval_frames=ef if ef > 0 else None)
     except (SettingsError, TrainingError, MaeConfigError, TypeError) as e:
         raise CliError(str(e)) from None
     data = args.data
@@ -134,8 +172,11 @@ def run(args: argparse.Namespace) -> int:
     command = " ".join(["drake-us", *sys.argv[1:]]) if sys.argv and "evaluate" in sys.argv \
         else "drake-us evaluate " + " ".join(f"{k}={v}" for k, v in vars(args).items()
                                              if k != "func")
+    models_dir = args.models if args.models is not None else default_models_dir(args.out)
+    print(f"drake-us evaluate: outputs -> {args.out}, model cache -> {models_dir}",
+          file=sys.stderr)
     try:
-        results = run_evaluation(data, tasks, args.out, train, measure, models_dir=args.models,
+        results = run_evaluation(data, tasks, args.out, train, measure, models_dir=models_dir,
                                  retrain=args.retrain, progress=progress, command=command)
     except (EvaluationError, DatasetError, TrainingError) as e:
         raise CliError(str(e)) from None

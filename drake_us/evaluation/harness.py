@@ -1,17 +1,26 @@
 """The evaluation of one task: every method's errors on the test frames, FPS, unstable fractions.
 
-Methods (the paper's Table I, plus what DESIGN.md and the issue add):
+Every row of the main table is scored on the same frames: all test frames or the same evenly
+spaced subset (``MeasureSettings.eval_frames``). Methods (the paper's Table I, plus what
+DESIGN.md and the issue add):
 
-- ``mc_<N>``: the MC baseline, best of N candidates (errors on all test frames, batched);
+- ``mc_<N>``: the MC baseline, best of N candidates (batched);
 - ``gmm_<m>sigma_<reading>``: the GMM policy (GMR + m-sigma evaluation + adaptation) with both
   readings of the region (DESIGN.md point 4);
 - ``gmr``: plain GMR without evaluation/adaptation (what adaptation changes);
+- ``knn_pixels`` / ``knn_features``: k-NN (k = 10) regression on 32x32 pixels (what the image
+  knows, DESIGN.md point 8) and on the 40-D features (what the feature keeps), over every
+  training frame;
 - ``mean``: the training mean of ``w`` for every frame (the floor any learner must beat).
+
+``info["coverage"]``: per m and reading, the measured fraction of held-out *true* nodes
+``(v, w)`` (and of training nodes) inside some component's m-sigma region, beside the nominal
+probability mass, and the fraction of GMR predictions ``(v, ŵ)`` judged stable.
 
 Beyond the paper (``state_rows``): on consecutive test-frame pairs within a demonstration,
 predicting ``w_{t+1}`` from ``(x_t, w_t)`` with the state-conditioned policy (teacher-forced and
-in a rollout that feeds its own predictions back), against the image-only GMR's ``ŵ(x_t)`` and
-the zero-order hold ``w_t``.
+in a rollout that feeds its own predictions back), each with and without adaptation, against the
+image-only GMR's ``ŵ(x_t)`` and the zero-order hold ``w_t``.
 
 FPS is the full prediction step, image in, ``w`` out, encoder included, batch of one, median over
 the timed frames; every method is timed in the same process on the same (evenly spaced) frames.
@@ -26,9 +35,11 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import erf
 
 from drake_us.evaluation.metrics import ERROR_NAMES, fps_from_seconds, frame_errors, summarize
 from drake_us.evaluation.models import EvaluationError, TaskModels
+from drake_us.evaluation.reference import downsample32, knn_predict, load_train_pixels
 from drake_us.evaluation.settings import MeasureSettings
 from drake_us.skills.policy import canonical_w
 
@@ -46,6 +57,8 @@ class TestData:
     timing_images: NDArray[np.uint8]
     timing_index: NDArray[np.int64]
     keys: list[tuple[int, int]]
+    eval_index: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    eval_pixels: NDArray[np.float32] | None = None
 
 
 @dataclass
@@ -85,7 +98,9 @@ class TaskResult:
 def load_test_data(data: str, task: str, models: TaskModels, measure: MeasureSettings
                    ) -> TestData:
     """Features of the task's test frames, one demonstration at a time (images are not all
-    held), plus the images of ``fps_frames`` evenly spaced frames for timing."""
+    held), the images of ``fps_frames`` evenly spaced frames for timing, the evaluation frames'
+    index (``eval_frames`` evenly spaced, or all) and their 32x32 pixels (for the k-NN)."""
+
     from drake_us.demos.dataset import DemoDataset
     from drake_us.demos.splits import task_split
 
@@ -97,7 +112,8 @@ def load_test_data(data: str, task: str, models: TaskModels, measure: MeasureSet
         total = int(sum(counts))
         timing = np.unique(np.linspace(0, total - 1, min(total, measure.fps_frames))
                            .astype(np.int64))
-        Vs, Ws, Es, imgs = [], [], [], []
+        ev = eval_index(total, measure.eval_frames)
+        Vs, Ws, Es, imgs, pix = [], [], [], [], []
         start = 0
         for key, n in zip(sp.test, counts, strict=True):
             demo = ds.load(key, images=True)
@@ -106,10 +122,20 @@ def load_test_data(data: str, task: str, models: TaskModels, measure: MeasureSet
             Es.append(np.full(n, key[0] * 1000 + key[1], np.int64))
             local = timing[(timing >= start) & (timing < start + n)] - start
             imgs.append(demo.images[local])
+            local_ev = ev[(ev >= start) & (ev < start + n)] - start
+            pix.append(downsample32(demo.images[local_ev]))
             start += n
     return TestData(V=np.concatenate(Vs), W=canonical_w(np.concatenate(Ws)),
                     episode=np.concatenate(Es), timing_images=np.concatenate(imgs),
-                    timing_index=timing, keys=list(sp.test))
+                    timing_index=timing, keys=list(sp.test), eval_index=ev,
+                    eval_pixels=np.concatenate(pix))
+
+
+def eval_index(total: int, frames: int | None) -> NDArray[np.int64]:
+    """The evaluation frames: ``frames`` evenly spaced of ``total`` (all if None or more)."""
+    if frames is None or total <= frames:
+        return np.arange(total, dtype=np.int64)
+    return np.unique(np.linspace(0, total - 1, frames).astype(np.int64))
 
 
 def time_interleaved(steps: dict[str, tuple[Callable[[NDArray[np.uint8]], Any], int]],
@@ -184,29 +210,47 @@ def evaluate_task(data: str, task: str, models: TaskModels, measure: MeasureSett
     test = load_test_data(data, task, models, measure)
     enc, pol = models.skill.encoder, models.skill.policy
     imgs = test.timing_images
+    ev = test.eval_index
+    Ve, We = test.V[ev], test.W[ev]
     n_steps = 2 + len(measure.mc_samples) + len(measure.sigmas) * len(measure.readings) \
-        + (1 if models.state_policy is not None and measure.state_variant else 0)
+        + (1 if models.state_policy is not None and measure.state_variant else 0) \
+        + (1 if measure.knn else 0)
     bar = tqdm(total=n_steps, desc=f"{task}: methods", disable=not progress, leave=False)
     rows: list[MethodResult] = []
+    stage_s: dict[str, float] = {}
 
     mean_w = canonical_w(pol.mean_[pol.in_dim_:][None])
     rows.append(MethodResult("mean", "baseline", "training mean",
-                             frame_errors(np.repeat(mean_w, test.W.shape[0], 0), test.W)))
+                             frame_errors(np.repeat(mean_w, Ve.shape[0], 0), We)))
     bar.update(1)
 
-    # MC: errors batched over the test frames (timing below, with every other method).
-    if measure.mc_error_frames is not None and test.V.shape[0] > measure.mc_error_frames:
-        mc_idx = np.linspace(0, test.V.shape[0] - 1, measure.mc_error_frames).astype(np.int64)
-    else:
-        mc_idx = np.arange(test.V.shape[0])
+    if measure.knn:
+        bar.set_postfix(method="k-NN references")
+        t = time.perf_counter()
+        tx, tw = load_train_pixels(data, task)
+        rows.append(MethodResult("knn_pixels", "reference",
+                                 f"k-NN (k={measure.knn_k}) on 32x32 pixels",
+                                 frame_errors(knn_predict(tx, tw, test.eval_pixels,
+                                                          measure.knn_k), We)))
+        del tx
+        if models.nodes_w.shape[0] == models.train_frames:  # every training node is cached
+            sd = np.where(models.nodes_v.std(0) > 1e-9, models.nodes_v.std(0), 1.0)
+            mu = models.nodes_v.mean(0)
+            rows.append(MethodResult(
+                "knn_features", "reference", f"k-NN (k={measure.knn_k}) on the 40-D features",
+                frame_errors(knn_predict((models.nodes_v - mu) / sd, models.nodes_w,
+                                         (Ve - mu) / sd, measure.knn_k), We)))
+        stage_s["knn"] = time.perf_counter() - t
+        bar.update(1)
+
+    # MC: errors batched over the evaluation frames (timing below, with every other method).
+    t = time.perf_counter()
     mc = models.skill.mc
     steps: dict[str, tuple[Callable[[NDArray[np.uint8]], Any], int]] = {}
     for n in measure.mc_samples:
         bar.set_postfix(method=f"MC {n}")
-        w = mc_predict_batched(models, test.V[mc_idx], n,
-                               np.random.default_rng([measure.seed, n]))
-        rows.append(MethodResult(f"mc_{n}", "MC", f"{n} samples",
-                                 frame_errors(w, test.W[mc_idx])))
+        w = mc_predict_batched(models, Ve, n, np.random.default_rng([measure.seed, n]))
+        rows.append(MethodResult(f"mc_{n}", "MC", f"{n} samples", frame_errors(w, We)))
         rng_t = np.random.default_rng([measure.seed, n, 1])
 
         def mc_step(img: NDArray[np.uint8], n: int = n, rng_t: np.random.Generator = rng_t
@@ -215,55 +259,87 @@ def evaluate_task(data: str, task: str, models: TaskModels, measure: MeasureSett
 
         steps[f"mc_{n}"] = (mc_step, measure.mc_fps_frames(n))
         bar.update(1)
+    stage_s["mc"] = time.perf_counter() - t
 
     # GMM: one GMR for all rows (the regression does not depend on m or the reading).
+    t = time.perf_counter()
     bar.set_postfix(method="GMR")
-    base = pol.predict(test.V, None, measure.sigmas[0], measure.readings[0], adapt=False)
+    base = pol.predict(Ve, None, measure.sigmas[0], measure.readings[0], adapt=False)
     rows.append(MethodResult("gmr", "GMR", "GMR, no adaptation",
-                             frame_errors(base.w_gmr, test.W)))
+                             frame_errors(base.w_gmr, We)))
     steps["gmr"] = (lambda img: pol.predict(enc.feature_one(img)[None], adapt=False),
                     measure.fps_frames)
     bar.update(1)
     for reading in measure.readings:
         for m in measure.sigmas:
             bar.set_postfix(method=f"GMM {m:g}σ {reading}")
-            pred = pol.predict(test.V, None, m, reading, adapt=True)
+            pred = pol.predict(Ve, None, m, reading, adapt=True)
             unstable = float(np.mean(~pred.stable))
             key = f"gmm_{m:g}sigma_{reading}"
             rows.append(MethodResult(key, f"GMM ({reading})", f"{m:g}-sigma region",
-                                     frame_errors(pred.w, test.W), None, 0, unstable, unstable))
+                                     frame_errors(pred.w, We), None, 0, unstable, unstable))
 
             def gmm_step(img: NDArray[np.uint8], m: float = m, reading: str = reading) -> Any:
                 return pol.predict(enc.feature_one(img)[None], None, m, reading)
 
             steps[key] = (gmm_step, measure.fps_frames)
             bar.update(1)
+    coverage = region_coverage(models, Ve, We, measure)
+    stage_s["gmm"] = time.perf_counter() - t
 
     state_rows: list[MethodResult] = []
     if models.state_policy is not None and measure.state_variant:
+        t = time.perf_counter()
         bar.set_postfix(method="state-conditioned")
         state_rows, state_step = _state_rows(models, test)
         if state_step is not None:
             steps["next_state_gmm"] = (state_step, measure.fps_frames)
         bar.update(1)
+        stage_s["state"] = time.perf_counter() - t
     bar.close()
+    t = time.perf_counter()
     fps = time_interleaved(steps, imgs, progress=progress, desc=f"{task}: timing",
                            timing_threads=measure.timing_threads)
+    stage_s["timing"] = time.perf_counter() - t
     for r in rows + state_rows:
-        k = "next_state_gmm" if r.key == "next_state_rollout" else r.key
+        k = "next_state_gmm" if r.key.startswith("next_state") else r.key
         if k in fps:
             r.fps, r.fps_frames = fps[k]
     info = {"task": task, "test_demos": [list(k) for k in test.keys],
-            "test_frames": int(test.W.shape[0]), "mc_error_frames": int(mc_idx.size),
+            "test_frames": int(test.W.shape[0]), "eval_frames": int(ev.size),
             "timing_frames": int(imgs.shape[0]), "timing_threads": measure.timing_threads,
             "train_frames": models.train_frames,
             "train_seconds": models.train_seconds, "models_reused": models.reused,
             "model_key": models.key, "evaluate_seconds": time.perf_counter() - t_start,
+            "stage_seconds": stage_s,
             "policy_default": {"m_sigma": pol.m_sigma, "reading": pol.reading},
+            "mc_objective": getattr(mc, "objective", None),
+            "coverage": coverage,
             "encoder_feature_std_min": float(test.V.std(0).min()),
             "unstable_fraction_train": models.skill.metadata.get("training", {})
             .get("policy", {}).get("unstable_fraction_train")}
     return TaskResult(task, rows, state_rows, info)
+
+
+def region_coverage(models: TaskModels, V: NDArray, W: NDArray, measure: MeasureSettings
+                    ) -> dict[str, dict[str, dict[str, float]]]:
+    """Per reading and m: the nominal mass, the measured fraction of held-out true nodes
+    ``(v, w)`` and of (cached) training nodes inside some component's m-sigma region, and the
+    fraction of GMR predictions ``(v, ŵ)`` judged stable (what the policy's test uses)."""
+    pol = models.skill.policy
+    gmr = pol.predict(V, adapt=False).w_gmr
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for reading in measure.readings:
+        out[reading] = {}
+        for m in measure.sigmas:
+            held = pol.evaluate(V, W, None, m, reading)[0]
+            train = pol.evaluate(models.nodes_v, models.nodes_w, None, m, reading)[0]
+            at_hat = pol.evaluate(V, gmr, None, m, reading)[0]
+            out[reading][f"{m:g}"] = {
+                "nominal": float(erf(m / np.sqrt(2.0))) if reading == "mass" else float("nan"),
+                "held_out_true": float(held.mean()), "train_true": float(train.mean()),
+                "at_gmr_prediction": float(at_hat.mean())}
+    return out
 
 
 def _state_rows(models: TaskModels, test: TestData
@@ -278,36 +354,46 @@ def _state_rows(models: TaskModels, test: TestData
         return [], None
     teacher = sp.predict(Vt, Wt)
     image_only = pol.predict(Vt)
+    fr_t, fr_i = float(np.mean(~teacher.stable)), float(np.mean(~image_only.stable))
     rows = [MethodResult("next_hold", "next step", "hold w_t", frame_errors(Wt, Wn)),
-            MethodResult("next_image_gmm", "next step", "image-only GMM ŵ(x_t)",
-                         frame_errors(image_only.w, Wn),
-                         unstable_fraction=float(np.mean(~image_only.stable)),
-                         adapted_fraction=float(np.mean(~image_only.stable))),
-            MethodResult("next_state_gmm", "next step", "state GMM ŵ(x_t, w_t), measured w_t",
-                         frame_errors(teacher.w, Wn),
-                         unstable_fraction=float(np.mean(~teacher.stable)),
-                         adapted_fraction=float(np.mean(~teacher.stable)))]
+            MethodResult("next_image_gmr", "next step", "image-only GMR ŵ(x_t), no adaptation",
+                         frame_errors(image_only.w_gmr, Wn), unstable_fraction=fr_i,
+                         adapted_fraction=0.0),
+            MethodResult("next_image_gmm", "next step", "image-only GMM ŵ(x_t), adapted",
+                         frame_errors(image_only.w, Wn), unstable_fraction=fr_i,
+                         adapted_fraction=fr_i),
+            MethodResult("next_state_gmr", "next step",
+                         "state GMR ŵ(x_t, w_t), measured w_t, no adaptation",
+                         frame_errors(teacher.w_gmr, Wn), unstable_fraction=fr_t,
+                         adapted_fraction=0.0),
+            MethodResult("next_state_gmm", "next step",
+                         "state GMM ŵ(x_t, w_t), measured w_t, adapted",
+                         frame_errors(teacher.w, Wn), unstable_fraction=fr_t,
+                         adapted_fraction=fr_t)]
     # Rollout: each demonstration starts from its first measured w, then feeds back ŵ.
     ep = test.episode
     starts = np.r_[0, np.nonzero(ep[1:] != ep[:-1])[0] + 1]
     lengths = np.diff(np.r_[starts, ep.size])
-    w_cur = test.W[starts].copy()
-    pred_all = np.empty_like(test.W)
-    pred_all[starts] = w_cur
-    unstable = 0
-    for t in range(1, int(lengths.max())):
-        alive = lengths > t
-        i = starts[alive] + t - 1
-        p = sp.predict(test.V[i], w_cur[alive])
-        w_cur[alive] = p.w
-        pred_all[i + 1] = p.w
-        unstable += int(np.sum(~p.stable))
     mask = np.ones(ep.size, bool)
     mask[starts] = False
-    rows.append(MethodResult("next_state_rollout", "next step",
-                             "state GMM rollout ŵ(x_t, ŵ_t)",
-                             frame_errors(pred_all[mask], test.W[mask]),
-                             unstable_fraction=unstable / max(int(mask.sum()), 1),
-                             adapted_fraction=unstable / max(int(mask.sum()), 1)))
+    for adapt in (False, True):
+        w_cur = test.W[starts].copy()
+        pred_all = np.empty_like(test.W)
+        pred_all[starts] = w_cur
+        unstable = 0
+        for t in range(1, int(lengths.max())):
+            alive = lengths > t
+            i = starts[alive] + t - 1
+            p = sp.predict(test.V[i], w_cur[alive], adapt=adapt)
+            w_cur[alive] = p.w
+            pred_all[i + 1] = p.w
+            unstable += int(np.sum(~p.stable))
+        frac = unstable / max(int(mask.sum()), 1)
+        rows.append(MethodResult(
+            "next_state_rollout" if adapt else "next_state_rollout_gmr", "next step",
+            "state GMM rollout ŵ(x_t, ŵ_t), adapted" if adapt
+            else "state GMR rollout ŵ(x_t, ŵ_t), no adaptation",
+            frame_errors(pred_all[mask], test.W[mask]), unstable_fraction=frac,
+            adapted_fraction=frac if adapt else 0.0))
     w0 = test.W[test.timing_index[0]][None]
     return rows, lambda img: sp.predict(enc.feature_one(img)[None], w0)

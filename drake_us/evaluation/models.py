@@ -6,7 +6,8 @@ A task's cache directory ``<models>/<task>/`` holds
   MC baseline) written by ``SkillModel.save`` and read by its validated ``load``;
 - ``state_policy/``: the state-conditioned GMM policy ``(v_t, w_t) -> w_{t+1}`` on the same
   encoder (``settings.json`` + pickle-free ``params.npz``);
-- ``nodes.npz``: an evenly spaced subsample of the training nodes ``(v, w)`` (t-SNE picture);
+- ``nodes.npz``: every training node ``(v, w)`` (t-SNE picture, k-NN on the features, the
+  m-sigma regions' coverage of the training nodes);
 - ``key.json``: the cache key and what went into it, written last (a crash leaves no key).
 
 The key hashes the data set's identity (its stored generator configuration, which includes the
@@ -30,10 +31,9 @@ from numpy.typing import NDArray
 
 from drake_us.evaluation.settings import TrainSettings
 from drake_us.skills.model import ModelLoadError, SkillModel
-from drake_us.skills.policy import GmmSkillPolicy, make_transitions
+from drake_us.skills.policy import GmmSkillPolicy, canonical_w, make_transitions
 
-CACHE_VERSION = 1
-NODES_KEPT = 5000
+CACHE_VERSION = 2
 
 
 class EvaluationError(ValueError):
@@ -151,7 +151,8 @@ def get_task_models(data: str | Path, task: str, models_dir: str | Path, train: 
     d.mkdir(parents=True)
     t0 = time.perf_counter()
     arr = load_split_arrays(data, task, "train")
-    mc_kw = {"epochs": train.mc_epochs, "hidden": train.mc_hidden}
+    mc_kw = {"epochs": train.mc_epochs, "hidden": train.mc_hidden,
+             "objective": train.mc_objective}
     skill = fit_skill_model(
         arr.images, arr.w, arr.episode, mae_config=train.mae, mae_train=train.mae_train,
         policy_kwargs={"n_components": train.components, "n_init": train.n_init,
@@ -168,8 +169,7 @@ def get_task_models(data: str | Path, task: str, models_dir: str | Path, train: 
         state = GmmSkillPolicy(n_components=train.state_components, n_init=train.n_init,
                                reg_covar=train.reg_covar, condition_on_state=True,
                                seed=train.mae_train.seed).fit(Vt, Wt, Wn)
-    sel = np.linspace(0, V.shape[0] - 1, min(V.shape[0], NODES_KEPT)).astype(np.int64)
-    nv, nw = V[sel], arr.w[sel]
+    nv, nw = V, canonical_w(arr.w)
     seconds = time.perf_counter() - t0
     skill.save(d / "skill")
     if state is not None:

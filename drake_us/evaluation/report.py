@@ -44,15 +44,16 @@ def table_md(rows: list[MethodResult], title: str) -> str:
     out = [f"### {title}", "", HEAD, SEP]
     last = None
     for r in rows:
-        name = {"MC": "MC", "GMR": "GMR", "baseline": "Mean"}.get(r.family, r.family)
+        name = {"MC": "MC", "GMR": "GMR", "baseline": "Mean",
+                "reference": "Reference"}.get(r.family, r.family)
         out.append(_row_md(r, name if name != last else ""))
         last = name
     return "\n".join(out) + "\n"
 
 
 def _ordered(rows: list[MethodResult]) -> list[MethodResult]:
-    order = {"MC": 0, "GMM (mass)": 1, "GMM (literal)": 2, "GMR": 3, "baseline": 4,
-             "next step": 5}
+    order = {"MC": 0, "GMM (mass)": 1, "GMM (literal)": 2, "GMR": 3, "reference": 4,
+             "baseline": 5, "next step": 6}
     return sorted(rows, key=lambda r: (order.get(r.family, 9), rows.index(r)))
 
 
@@ -207,7 +208,9 @@ def write_task(out: Path, result: TaskResult, meta: dict[str, Any]) -> None:
     """``table.md``, ``results.csv``, ``results.json``, ``errors.npz``, ``boxplots.png``."""
     out.mkdir(parents=True, exist_ok=True)
     rows = _ordered(result.rows)
-    md = [f"## {result.task}", "", _caption(result.info), "", table_md(rows, result.task)]
+    md = [f"## {result.task}", "", _caption(result.info), "", table_md(rows, result.task),
+          "### m-sigma regions: measured coverage", "", coverage_md(result.info),
+          verdict_md([result]), paper_md([result])]
     if result.state_rows:
         md += [state_table_md(result.state_rows,
                               f"{result.task}: next-step prediction, state-conditioned vs "
@@ -216,6 +219,7 @@ def write_task(out: Path, result: TaskResult, meta: dict[str, Any]) -> None:
     write_csv(out / "results.csv", _csv_rows(result.task, rows + result.state_rows))
     (out / "results.json").write_text(json.dumps(
         {"meta": meta, "info": result.info, "rows": _json_rows(rows),
+         "checks": checks([result])[result.task],
          "state_rows": _json_rows(result.state_rows)}, indent=2, default=_jd) + "\n")
     np.savez_compressed(out / "errors.npz", **{f"{r.key}__{n}": r.errors[n]
                                                for r in rows + result.state_rows
@@ -230,12 +234,26 @@ def _caption(info: dict[str, Any]) -> str:
         train_txt = (" Unstable fraction of GMR on the training frames (for comparison): "
                      + ", ".join(f"{r} {m}σ {100 * v:.1f} %" for r, d in tr.items()
                                  for m, v in d.items()) + ".")
-    return (f"{info['test_frames']} test frames of {len(info['test_demos'])} demonstrations "
-            f"(MC errors on {info['mc_error_frames']}); models trained on "
-            f"{info['train_frames']} frames "
-            f"({'reused from cache' if info['models_reused'] else 'trained in this run'}). "
+    return (f"Every row on the same {info['eval_frames']} evenly spaced of "
+            f"{info['test_frames']} test frames ({len(info['test_demos'])} demonstrations); "
+            f"models trained on {info['train_frames']} frames "
+            f"({'reused from cache' if info['models_reused'] else 'trained in this run'}); "
+            f"MC scorer objective: {info.get('mc_objective')}. "
             f"FPS: batch one, median over {info['timing_frames']} frames (MC at large N on "
             "fewer: see fps_frames in results.csv)." + train_txt)
+
+
+def coverage_md(info: dict[str, Any]) -> str:
+    """The m-sigma regions' measured coverage beside the nominal mass."""
+    cov = info.get("coverage") or {}
+    out = ["| Reading | m | nominal | held-out true nodes inside | training nodes inside "
+           "| GMR predictions judged stable |", "|---|---|---|---|---|---|"]
+    for reading, d in cov.items():
+        for m, c in d.items():
+            nom = "—" if not np.isfinite(c["nominal"]) else f"{100 * c['nominal']:.2f} %"
+            out.append(f"| {reading} | {m} | {nom} | {100 * c['held_out_true']:.1f} % | "
+                       f"{100 * c['train_true']:.1f} % | {100 * c['at_gmr_prediction']:.1f} % |")
+    return "\n".join(out) + "\n"
 
 
 def _jd(o: Any) -> Any:
@@ -254,7 +272,8 @@ def pooled_rows(results: list[TaskResult], state: bool = False) -> list[MethodRe
     for r0 in first:
         same = [next((r for r in (t.state_rows if state else t.rows) if r.key == r0.key), None)
                 for t in results]
-        same = [r for r in same if r is not None]
+        if any(r is None for r in same):  # a row some task lacks: pooling would mix frames
+            continue
         errs = {n: np.concatenate([r.errors[n] for r in same]) for n in ERROR_NAMES}
         fps = [r.fps for r in same if r.fps is not None]
         n_fr = np.array([r.errors["pose"].size for r in same], float)
@@ -280,9 +299,10 @@ def write_summary(out: Path, results: list[TaskResult], meta: dict[str, Any]) ->
     state = pooled_rows(results, state=True) if all(t.state_rows for t in results) else []
     names = ", ".join(t.task for t in results)
     md = [f"## Summary of {len(results)} task(s): {names}", "",
-          "Errors pooled over every task's test frames; FPS the median of the tasks' FPS; "
+          "Errors pooled over every task's evaluation frames (every row on the same frames); "
+          "FPS the median of the tasks' FPS; "
           "unstable fractions frame-weighted.", "", table_md(pooled, "All tasks")]
-    md += [verdict_md(results)]
+    md += [verdict_md(results), paper_md(results, pooled)]
     if state:
         md += [state_table_md(state, "All tasks: next-step prediction, state-conditioned vs "
                                      "image-only")]
@@ -303,38 +323,135 @@ def write_summary(out: Path, results: list[TaskResult], meta: dict[str, Any]) ->
     return text
 
 
+def paired_compare(a: NDArray, b: NDArray) -> dict[str, float]:
+    """Paired comparison of per-frame errors ``a`` vs ``b`` (same frames): mean difference
+    ``a - b``, its normal-approximation 95 % interval, and the two-sided Wilcoxon signed-rank
+    p-value. (Neighbouring 10 Hz frames are correlated: the interval is optimistic.)"""
+    from scipy.stats import wilcoxon
+
+    d = np.asarray(a, float) - np.asarray(b, float)
+    half = 1.96 * float(d.std(ddof=1)) / np.sqrt(d.size) if d.size > 1 else float("inf")
+    p = float(wilcoxon(d).pvalue) if d.size > 1 and np.any(d != 0) else 1.0
+    return {"diff": float(d.mean()), "ci_low": float(d.mean()) - half,
+            "ci_high": float(d.mean()) + half, "p": p}
+
+
+def _verdict(c: dict[str, float], alpha: float = 0.01) -> str:
+    if c["p"] < alpha and c["ci_high"] < 0:
+        return "better"
+    if c["p"] < alpha and c["ci_low"] > 0:
+        return "worse"
+    return "tie"
+
+
 def checks(results: list[TaskResult]) -> dict[str, Any]:
-    """The paper's expectations, tested on our numbers: per task, does every GMM row have lower
-    mean pose and force error than every MC row; how MC's FPS scales with N."""
+    """Like with like, per task and error: every GMM row (each reading and m) and plain GMR
+    against MC's best row for that error (paired on the same frames); the policy's default row
+    against the k-NN-on-pixels reference; how MC's FPS scales with N; whether MC's errors fall
+    with N."""
     out: dict[str, Any] = {}
     for t in results:
         mc = [r for r in t.rows if r.family == "MC"]
-        gmm = [r for r in t.rows if r.family.startswith("GMM")]
-        d: dict[str, Any] = {}
-        for n in ("pose", "force", "torque"):
-            best_mc = min(float(r.errors[n].mean()) for r in mc)
-            worst_gmm = max(float(r.errors[n].mean()) for r in gmm)
-            d[f"gmm_beats_every_mc_{n}"] = worst_gmm < best_mc
-            d[f"best_mc_{n}"] = best_mc
-            d[f"worst_gmm_{n}"] = worst_gmm
+        cands = [r for r in t.rows if r.family.startswith("GMM") or r.family == "GMR"]
+        ref = next((r for r in t.rows if r.key == "knn_pixels"), None)
+        d: dict[str, Any] = {"rows": {}}
+        for r in cands:
+            d["rows"][r.key] = {}
+            for n in ERROR_NAMES:
+                best = min(mc, key=lambda x, n=n: float(x.errors[n].mean()))
+                c = paired_compare(r.errors[n], best.errors[n])
+                c.update({"mean": float(r.errors[n].mean()), "best_mc": best.key,
+                          "best_mc_mean": float(best.errors[n].mean()), "verdict": _verdict(c)})
+                if ref is not None:
+                    cr = paired_compare(r.errors[n], ref.errors[n])
+                    c.update({"knn_pixels_mean": float(ref.errors[n].mean()),
+                              "vs_knn_pixels": cr, "at_or_below_knn_pixels":
+                              bool(c["mean"] <= float(ref.errors[n].mean()))})
+                d["rows"][r.key][n] = c
         ns = np.array([int(r.key.split("_")[1]) for r in mc], float)
-        fps = np.array([r.fps for r in mc], float)
+        fps = np.array([r.fps if r.fps is not None else np.nan for r in mc], float)
         if ns.size >= 2 and np.all(fps > 0):
             d["mc_fps_loglog_slope"] = float(np.polyfit(np.log(ns), np.log(fps), 1)[0])
-        d["gmm_fps_min"] = float(min(r.fps for r in gmm if r.fps is not None))
+        if ns.size >= 2:
+            first, last = mc[int(np.argmin(ns))], mc[int(np.argmax(ns))]
+            d["mc_largest_vs_smallest_n"] = {
+                n: paired_compare(last.errors[n], first.errors[n]) for n in ERROR_NAMES}
+        gfps = [r.fps for r in cands if r.fps is not None and r.family.startswith("GMM")]
+        d["gmm_fps_min"] = float(min(gfps)) if gfps else None
         out[t.task] = d
     return out
 
 
 def verdict_md(results: list[TaskResult]) -> str:
+    """Per task: each GMM row against MC's best row for the error, paired on the same frames."""
     c = checks(results)
-    lines = ["### Against the paper's expectations", "",
-             "| Task | GMM < every MC: pose | force | torque | MC FPS ~ N^slope | min GMM FPS |",
-             "|---|---|---|---|---|---|"]
+    lines = ["### Like with like: each GMM row against MC's best row (same frames, paired)", "",
+             "Cells: our mean − best MC mean (its N) and the Wilcoxon verdict at p < 0.01 "
+             "(better / worse / tie); last columns: against k-NN on 32x32 pixels.", "",
+             "| Task | Row | Pose (degree) | Force (N) | Torque (N·m) | vs k-NN pixels: "
+             "pose | force |", "|---|---|---|---|---|---|---|"]
     for task, d in c.items():
-        yn = ["yes" if d[f"gmm_beats_every_mc_{n}"] else "**no**"
-              for n in ("pose", "force", "torque")]
+        for key, e in d["rows"].items():
+            cells = []
+            for n in ERROR_NAMES:
+                x = e[n]
+                cells.append(f"{x['diff']:+.2f} (N={x['best_mc'].split('_')[1]}) "
+                             f"{x['verdict']}")
+            kn = []
+            for n in ("pose", "force"):
+                x = e[n]
+                if "vs_knn_pixels" in x:
+                    kn.append(f"{x['mean']:.2f} vs {x['knn_pixels_mean']:.2f} "
+                              f"({_verdict(x['vs_knn_pixels'])})")
+                else:
+                    kn.append("—")
+            lines.append(f"| {task} | {key} | " + " | ".join(cells) + " | " + " | ".join(kn)
+                         + " |")
+    lines += ["", "| Task | MC at largest N − smallest N: pose | force | MC FPS ~ N^slope "
+                  "| min GMM FPS |", "|---|---|---|---|---|"]
+    for task, d in c.items():
+        g = d.get("mc_largest_vs_smallest_n")
+        cells = ["—", "—"] if g is None else [
+            f"{g[n]['diff']:+.2f} ({_verdict(g[n])})" for n in ("pose", "force")]
         slope = d.get("mc_fps_loglog_slope")
-        lines.append(f"| {task} | {yn[0]} | {yn[1]} | {yn[2]} | "
-                     f"{'—' if slope is None else f'{slope:.2f}'} | {d['gmm_fps_min']:.1f} |")
+        gf = d.get("gmm_fps_min")
+        lines.append(f"| {task} | {cells[0]} | {cells[1]} | "
+                     f"{'—' if slope is None else f'{slope:.2f}'} | "
+                     f"{'—' if gf is None else f'{gf:.1f}'} |")
+    return "\n".join(lines) + "\n"
+
+
+def paper_md(results: list[TaskResult], pooled: list[MethodResult] | None = None) -> str:
+    """Our GMM/MC ratios (default GMM row, 3 sigma, and plain GMR, over MC's best row) and the
+    k-NN reference, beside the paper's GMM (3 sigma) / best MC ratios."""
+    from drake_us.evaluation.reference import PAPER_TABLE_OF_TASK, paper_ratios
+
+    lines = ["### Beside the paper: mean-error ratio GMM (3σ) / best MC", "",
+             "Paper: Table I (its five-task summary) for intra-/inter-patient and the pooled "
+             "rows, Supplementary #5 for inter-gender/age/BMI. Ours: the mass reading at 3σ. "
+             "k-NN pixels / best MC: how far the images alone get.", "",
+             "| Task | paper table | paper pose | ours pose | paper force | ours force "
+             "| paper torque | ours torque | k-NN pixels/MC pose | force |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    sets = [(t.task, t.rows) for t in results]
+    if pooled is not None and len(results) > 1:
+        sets.append(("all (pooled)", pooled))
+    for task, rows in sets:
+        table = PAPER_TABLE_OF_TASK.get(task, "Table I (summary of five tasks)")
+        pr = paper_ratios(table)
+        by = {r.key: r for r in rows}
+        mc = [r for r in rows if r.family == "MC"]
+        g = by.get("gmm_3sigma_mass")
+        cells = []
+        for n in ERROR_NAMES:
+            best = min(float(r.errors[n].mean()) for r in mc) if mc else float("nan")
+            ours = float(g.errors[n].mean()) / best if g is not None else float("nan")
+            cells += [f"{pr[n]:.2f}", f"{ours:.2f}"]
+        kn = by.get("knn_pixels")
+        kc = []
+        for n in ("pose", "force"):
+            best = min(float(r.errors[n].mean()) for r in mc) if mc else float("nan")
+            kc.append("—" if kn is None else f"{float(kn.errors[n].mean()) / best:.2f}")
+        lines.append(f"| {task} | {table.split(' (')[0]} | " + " | ".join(cells) + " | "
+                     + " | ".join(kc) + " |")
     return "\n".join(lines) + "\n"

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
+from drake_us.skills import recipe
 from drake_us.skills.mae import MaeConfig
 from drake_us.skills.training import MaeTrainConfig
 
@@ -22,24 +23,25 @@ class SettingsError(ValueError):
 class TrainSettings:
     """How each task's model is trained (all of it enters the cache key).
 
-    mae: MAE sizes; mae_train: its optimisation; mae_max_images: the MAE sees at most this many
-    evenly spaced training frames (the GMM and MC use every training frame). The defaults
-    (4000 frames x 6 epochs) keep MAE training to minutes per task on a 2-core CPU: 10 Hz
-    neighbours are near duplicates, so spacing the frames loses little.
+    mae: MAE sizes and feature; mae_train: its optimisation; mae_max_images: the MAE sees at
+    most this many evenly spaced training frames (the GMM and MC use every training frame).
+    The defaults are the training recipe of the shipped model (:mod:`drake_us.skills.recipe`).
     components/n_init/reg_covar: the image-only GMM policy (the paper: K = 16).
     state_components: K of the state-conditioned policy ``(v_t, w_t) -> w_{t+1}`` (60-D nodes).
-    mc_epochs/mc_hidden: the MC scorer.
+    mc_epochs/mc_hidden/mc_objective: the MC scorer (``similarity``: regressed similarity with
+    hard negatives; ``infonce``: the earlier contrastive scorer; drake_us.skills.mc).
     """
 
-    mae: MaeConfig = field(default_factory=MaeConfig)
-    mae_train: MaeTrainConfig = field(default_factory=lambda: MaeTrainConfig(epochs=6))
-    mae_max_images: int | None = 4000
+    mae: MaeConfig = field(default_factory=lambda: recipe.MAE_RECIPE)
+    mae_train: MaeTrainConfig = field(default_factory=lambda: recipe.MAE_TRAIN_RECIPE)
+    mae_max_images: int | None = recipe.MAE_MAX_IMAGES
     components: int = 16
     n_init: int = 3
     reg_covar: float = 1e-3
     state_components: int = 16
-    mc_epochs: int = 20
-    mc_hidden: tuple[int, ...] = (128, 128)
+    mc_epochs: int = recipe.MC_EPOCHS
+    mc_hidden: tuple[int, ...] = recipe.MC_HIDDEN
+    mc_objective: str = "similarity"
 
     def __post_init__(self) -> None:
         if self.components < 1 or self.state_components < 1 or self.n_init < 1:
@@ -48,6 +50,9 @@ class TrainSettings:
             raise SettingsError(f"mc_epochs must be >= 1, got {self.mc_epochs}")
         if self.mae_max_images is not None and self.mae_max_images < 16:
             raise SettingsError(f"mae_max_images must be >= 16, got {self.mae_max_images}")
+        if self.mc_objective not in ("similarity", "infonce"):
+            raise SettingsError(f"mc_objective must be similarity or infonce, got "
+                                f"{self.mc_objective!r}")
         if not self.reg_covar > 0:
             raise SettingsError(f"reg_covar must be > 0, got {self.reg_covar}")
 
@@ -66,8 +71,11 @@ class MeasureSettings:
     fps_frames: test frames timed per method at batch one (evenly spaced over the test set).
     mc_fps_budget: an MC row is timed on ``min(fps_frames, max(mc_fps_min_frames,
         mc_fps_budget // N))`` frames, so large N stays tractable (said in the outputs).
-    mc_error_frames: MC errors on at most this many evenly spaced test frames (None: all);
-        best-of-N scoring costs N network passes per frame, so the full run subsamples.
+    eval_frames: every method's errors on the same at most this many evenly spaced test frames
+        (None: all); best-of-N scoring costs N network passes per frame, so the full run
+        subsamples -- for every row alike.
+    knn: also the k-NN references (k = ``knn_k``) on 32x32 pixels and on the 40-D features
+        (DESIGN.md point 8).
     state_variant: also evaluate the state-conditioned policy (the paper's formulation).
     tsne_nodes, tsne_iter: training nodes in the t-SNE picture, t-SNE iterations (>= 250).
     timing_threads: torch intra-op threads while timing (None: leave as is).
@@ -80,7 +88,9 @@ class MeasureSettings:
     fps_frames: int = 200
     mc_fps_budget: int = 200_000
     mc_fps_min_frames: int = 10
-    mc_error_frames: int | None = 1000
+    eval_frames: int | None = 2000
+    knn: bool = True
+    knn_k: int = 10
     state_variant: bool = True
     tsne_nodes: int = 2000
     tsne_iter: int = 1000
@@ -98,8 +108,10 @@ class MeasureSettings:
             raise SettingsError(f"readings must be among {READINGS}, got {self.readings}")
         if self.fps_frames < 1 or self.mc_fps_min_frames < 1 or self.mc_fps_budget < 1:
             raise SettingsError("fps_frames, mc_fps_min_frames, mc_fps_budget must be >= 1")
-        if self.mc_error_frames is not None and self.mc_error_frames < 1:
-            raise SettingsError(f"mc_error_frames must be >= 1, got {self.mc_error_frames}")
+        if self.eval_frames is not None and self.eval_frames < 1:
+            raise SettingsError(f"eval_frames must be >= 1, got {self.eval_frames}")
+        if self.knn_k < 1:
+            raise SettingsError(f"knn_k must be >= 1, got {self.knn_k}")
         if self.tsne_nodes < 0:
             raise SettingsError(f"tsne_nodes must be >= 0, got {self.tsne_nodes}")
         if self.tsne_iter < 250:
@@ -121,13 +133,13 @@ def full_settings() -> tuple[TrainSettings, MeasureSettings]:
 
 def quick_settings() -> tuple[TrainSettings, MeasureSettings]:
     """Small training and a subset of N for the generated ``--quick`` set (CI)."""
-    mae = MaeConfig(embed_dim=32, depth=1, num_heads=2, decoder_dim=32, decoder_depth=1,
-                    decoder_heads=2)
+    mae = replace(recipe.MAE_RECIPE, embed_dim=32, depth=1, num_heads=2, decoder_dim=32,
+                  decoder_depth=1, decoder_heads=2)
     train = TrainSettings(mae=mae, mae_train=MaeTrainConfig(epochs=2, batch_size=32),
                           mae_max_images=192, components=8, n_init=1, state_components=4,
                           mc_epochs=3, mc_hidden=(64,))
     measure = MeasureSettings(mc_samples=(50, 200, 1000), fps_frames=20, mc_fps_budget=20_000,
-                              mc_fps_min_frames=5, mc_error_frames=None, tsne_nodes=150,
+                              mc_fps_min_frames=5, eval_frames=None, tsne_nodes=150,
                               tsne_iter=250)
     return train, measure
 
