@@ -21,11 +21,13 @@ import json
 import os
 import platform
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
+from drake_us.skills import recipe
 from drake_us.skills.mae import MaeConfig
 from drake_us.skills.model import SkillModel
 from drake_us.skills.pipeline import fit_skill_model
@@ -80,9 +82,10 @@ def main() -> None:
         report["model"] = args.model
     else:
         torch.set_num_threads(2)
-        model = fit_skill_model(images, W, ep, mae_config=MaeConfig(),
-                                mae_train=MaeTrainConfig(epochs=args.epochs),
-                                bic_ks=(), progress=False)
+        model = fit_skill_model(images, W, ep, mae_config=recipe.MAE_RECIPE,
+                                mae_train=replace(recipe.MAE_TRAIN_RECIPE, epochs=args.epochs),
+                                mc_kwargs={"hidden": recipe.MC_HIDDEN}, bic_ks=(),
+                                progress=False)
         tr = model.metadata["training"]
         n = tr["n_frames"]
         mae_rate = tr["mae"]["n_images"] * args.epochs / tr["mae"]["seconds"]
@@ -152,8 +155,9 @@ def readings_eval(args: argparse.Namespace) -> None:
     images, W, ep = make_demo_data(args.train_images, seed=0, episodes=10)
     test, Wt, _ = make_demo_data(600, seed=11, episodes=3)
     torch.set_num_threads(2)
-    model = fit_skill_model(images, W, ep, mae_train=MaeTrainConfig(epochs=args.epochs),
-                            bic_ks=(), progress=False)
+    model = fit_skill_model(images, W, ep, mae_config=recipe.MAE_RECIPE,
+                            mae_train=replace(recipe.MAE_TRAIN_RECIPE, epochs=args.epochs),
+                            mc_kwargs={"hidden": recipe.MC_HIDDEN}, bic_ks=(), progress=False)
     V = model.features(test)
 
     def errs(w):
@@ -189,8 +193,9 @@ def size_sweep(args: argparse.Namespace) -> None:
     images, W, _ = make_demo_data(args.train_images, seed=0, episodes=8)
     test_imgs, Wt, _ = make_demo_data(500, seed=7, episodes=2)
     rows = []
-    for dim, depth in ((32, 1), (64, 1), (64, 2), (96, 2), (128, 2), (128, 4)):
-        cfg = MaeConfig(embed_dim=dim, depth=depth, decoder_dim=min(dim, 64))
+    for dim, depth in ((32, 1), (64, 1), (64, 2), (96, 2), (128, 2), (128, 4), (784, 1)):
+        cfg = MaeConfig(embed_dim=dim, depth=depth, decoder_dim=min(dim, 64),
+                        num_heads=8 if dim % 8 == 0 and dim > 128 else 4)
         torch.set_num_threads(2)
         t0 = time.perf_counter()
         model, hist = train_mae(images, cfg, MaeTrainConfig(epochs=args.epochs), progress=False)

@@ -53,7 +53,8 @@ def test_quick_numbers_are_sane(quick_run):
             assert 0.0 <= r["pose"]["mean"] <= 180.0
             for f in ("unstable_fraction", "adapted_fraction"):
                 assert r[f] is None or 0.0 <= r[f] <= 1.0
-            if r["key"] != "mean" and r["key"] != "next_hold" and r["key"] != "next_image_gmm":
+            if r["family"] not in ("baseline", "reference") and not r["key"].startswith(
+                    ("next_hold", "next_image")):
                 assert r["fps"] is not None and r["fps"] > 0, r["key"]
         for reading in ("mass", "literal"):
             fr = [rows[f"gmm_{m}sigma_{reading}"]["unstable_fraction"] for m in (1, 2, 3)]
@@ -64,7 +65,17 @@ def test_quick_numbers_are_sane(quick_run):
         # MC timing frames bounded for large N, never more than for small N.
         assert rows["mc_1000"]["fps_frames"] <= rows["mc_50"]["fps_frames"]
         assert {r["key"] for r in res["state_rows"]} == {
-            "next_hold", "next_image_gmm", "next_state_gmm", "next_state_rollout"}
+            "next_hold", "next_image_gmr", "next_image_gmm", "next_state_gmr", "next_state_gmm",
+            "next_state_rollout_gmr", "next_state_rollout"}
+        # Every main row on the same frames; the k-NN references among them.
+        assert {r["n_frames"] for r in res["rows"]} == {res["info"]["eval_frames"]}
+        assert {"knn_pixels", "knn_features"} <= set(rows)
+        cov = res["info"]["coverage"]["mass"]
+        assert [round(cov[m]["nominal"], 4) for m in ("1", "2", "3")] == [0.6827, 0.9545,
+                                                                           0.9973]
+        assert all(0.0 <= cov[m]["held_out_true"] <= 1.0 for m in cov)
+        assert res["checks"]["rows"]["gmm_3sigma_mass"]["pose"]["verdict"] in (
+            "better", "worse", "tie")
 
 
 def test_test_frames_never_trained_on(quick_run):

@@ -65,7 +65,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--no-resume", action="store_true", help="ignore an existing checkpoint")
     g = p.add_argument_group("GMM skill policy")
     g.add_argument("--components", type=int, default=16, help="K (default 16)")
-    g.add_argument("--n-init", type=int, default=3)
+    g.add_argument("--n-init", type=int, default=None, help="EM starts (default: the recipe)")
+    g.add_argument("--gmm-max-nodes", type=int, default=None,
+                   help="fit the GMM on at most this many evenly spaced frames (default: the "
+                        "recipe; 0 = all)")
     g.add_argument("--reg-covar", type=float, default=1e-3)
     g.add_argument("--m-sigma", type=float, default=3.0)
     g.add_argument("--reading", choices=("mass", "literal"), default="mass")
@@ -106,6 +109,10 @@ def run(args: argparse.Namespace) -> int:
         args.mae_max_images = recipe.MAE_MAX_IMAGES or 0
     if args.mc_epochs is None:
         args.mc_epochs = recipe.MC_EPOCHS
+    if args.n_init is None:
+        args.n_init = recipe.GMM_N_INIT
+    if args.gmm_max_nodes is None:
+        args.gmm_max_nodes = recipe.GMM_MAX_NODES or 0
     if args.mae_max_images < 0:
         raise CliError(f"--mae-max-images must be >= 0, got {args.mae_max_images}")
     if not 1 <= args.mc_candidates <= 10_000:
@@ -147,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
             mc_kwargs={"epochs": args.mc_epochs, "n_candidates": args.mc_candidates,
                        "objective": args.mc_objective, "hidden": recipe.MC_HIDDEN},
             train_mc=not args.no_mc, mae_max_images=args.mae_max_images or None,
-            bic_ks=args.bic_ks,
+            bic_ks=args.bic_ks, gmm_max_nodes=args.gmm_max_nodes or None,
             checkpoint_dir=ck, resume=not args.no_resume, progress=progress,
             device=args.device, metadata=meta)
     except (TrainingError, PolicyError, ValueError) as e:

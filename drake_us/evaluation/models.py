@@ -124,7 +124,7 @@ def get_task_models(data: str | Path, task: str, models_dir: str | Path, train: 
     """
     from drake_us.demos.dataset import DemoDataset
     from drake_us.demos.splits import task_split
-    from drake_us.skills.pipeline import fit_skill_model, load_split_arrays
+    from drake_us.skills.pipeline import evenly_spaced, fit_skill_model, load_split_arrays
 
     with DemoDataset(data) as ds:
         sp = task_split(task).restrict(ds.keys())
@@ -158,6 +158,7 @@ def get_task_models(data: str | Path, task: str, models_dir: str | Path, train: 
         policy_kwargs={"n_components": train.components, "n_init": train.n_init,
                        "reg_covar": train.reg_covar},
         mc_kwargs=mc_kw, train_mc=True, mae_max_images=train.mae_max_images, bic_ks=(),
+        gmm_max_nodes=train.gmm_max_nodes,
         checkpoint_dir=None, progress=progress,
         metadata={"split": task, "evaluation_cache_key": key,
                   "train_demos": [list(k) for k in sp.train]})
@@ -166,6 +167,8 @@ def get_task_models(data: str | Path, task: str, models_dir: str | Path, train: 
     state = None
     if state_variant:
         Vt, Wt, Wn = make_transitions(V, arr.w, arr.episode)
+        g = evenly_spaced(Vt.shape[0], train.gmm_max_nodes)
+        Vt, Wt, Wn = Vt[g], Wt[g], Wn[g]
         state = GmmSkillPolicy(n_components=train.state_components, n_init=train.n_init,
                                reg_covar=train.reg_covar, condition_on_state=True,
                                seed=train.mae_train.seed).fit(Vt, Wt, Wn)

@@ -26,7 +26,8 @@ class TrainSettings:
     mae: MAE sizes and feature; mae_train: its optimisation; mae_max_images: the MAE sees at
     most this many evenly spaced training frames (the GMM and MC use every training frame).
     The defaults are the training recipe of the shipped model (:mod:`drake_us.skills.recipe`).
-    components/n_init/reg_covar: the image-only GMM policy (the paper: K = 16).
+    components/n_init/reg_covar: the image-only GMM policy (the paper: K = 16); gmm_max_nodes:
+    both GMMs are fitted on at most this many evenly spaced training nodes (None: all).
     state_components: K of the state-conditioned policy ``(v_t, w_t) -> w_{t+1}`` (60-D nodes).
     mc_epochs/mc_hidden/mc_objective: the MC scorer (``similarity``: regressed similarity with
     hard negatives; ``infonce``: the earlier contrastive scorer; drake_us.skills.mc).
@@ -36,8 +37,9 @@ class TrainSettings:
     mae_train: MaeTrainConfig = field(default_factory=lambda: recipe.MAE_TRAIN_RECIPE)
     mae_max_images: int | None = recipe.MAE_MAX_IMAGES
     components: int = 16
-    n_init: int = 3
+    n_init: int = recipe.GMM_N_INIT
     reg_covar: float = 1e-3
+    gmm_max_nodes: int | None = recipe.GMM_MAX_NODES
     state_components: int = 16
     mc_epochs: int = recipe.MC_EPOCHS
     mc_hidden: tuple[int, ...] = recipe.MC_HIDDEN

@@ -59,19 +59,28 @@ def load_split_arrays(path: str | Path, split: str, part: str = "train") -> Trai
                         keys=[tuple(k) for k in keys])
 
 
+def evenly_spaced(n: int, at_most: int | None) -> NDArray[np.int64]:
+    """Indices of at most ``at_most`` evenly spaced rows of ``n`` (all if None or n fewer)."""
+    if at_most is None or n <= at_most:
+        return np.arange(n, dtype=np.int64)
+    return np.linspace(0, n - 1, at_most).astype(np.int64)
+
+
 def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | None = None, *,
                     mae_config: MaeConfig | None = None, mae_train: MaeTrainConfig | None = None,
                     policy_kwargs: dict[str, Any] | None = None,
                     mc_kwargs: dict[str, Any] | None = None, train_mc: bool = True,
                     mae_max_images: int | None = None, fixed_patches: str = "variance",
                     bic_ks: tuple[int, ...] = (4, 8, 12, 16, 20, 24), bic_max_nodes: int = 5000,
+                    gmm_max_nodes: int | None = None,
                     checkpoint_dir: str | Path | None = None, resume: bool = True,
                     progress: bool = True, device: str = "cpu",
                     metadata: dict[str, Any] | None = None) -> SkillModel | None:
     """Train MAE, then the GMM policy and the MC baseline on the MAE's features.
 
     ``mae_max_images`` trains the MAE on at most that many evenly spaced frames (neighbouring
-    10 Hz frames are nearly identical); the GMM and MC use every frame. Under ``torchrun`` the MAE
+    10 Hz frames are nearly identical); ``gmm_max_nodes`` likewise bounds the nodes the GMM is
+    fitted on (None: every frame); the MC uses every frame. Under ``torchrun`` the MAE
     trains on all ranks; only rank 0 continues and returns the model (others return ``None``).
     ``metadata`` is merged into the model's metadata next to a training report.
     """
@@ -130,12 +139,15 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     say(f"GMM: K={policy.n_components}, n_init={policy.n_init}, {n} nodes")
     if policy.condition_on_state:
         Vt, Wt, Wn = make_transitions(V, w, episode)
-        policy.fit(Vt, Wt, Wn)
+        g = evenly_spaced(Vt.shape[0], gmm_max_nodes)
+        policy.fit(Vt[g], Wt[g], Wn[g])
         frac = policy.unstable_fractions(Vt, Wt)
     else:
         Vt = V
-        policy.fit(V, w)
+        g = evenly_spaced(n, gmm_max_nodes)
+        policy.fit(V[g], w[g])
         frac = policy.unstable_fractions(V)
+    report["policy_nodes"] = int(g.size)
     report["policy"] = {"seconds": time.perf_counter() - t2, "converged": policy.converged_,
                         "n_iter": policy.n_iter_, "bic": policy.bic_,
                         "mean_log_likelihood": policy.train_log_likelihood_,

@@ -17,5 +17,7 @@ MAE_RECIPE = MaeConfig(embed_dim=64, depth=2, num_heads=4, decoder_dim=64, decod
                        augment=0.1)
 MAE_TRAIN_RECIPE = MaeTrainConfig(epochs=6, batch_size=64, lr=1e-3)
 MAE_MAX_IMAGES: int | None = 8000  # evenly spaced training frames the MAE sees (None: all)
+GMM_N_INIT = 1  # EM starts of the GMM (K = 16 full covariances)
+GMM_MAX_NODES: int | None = 20000  # evenly spaced training nodes the GMMs are fitted on
 MC_EPOCHS = 20
 MC_HIDDEN = (128, 128)
