@@ -79,6 +79,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     g = p.add_argument_group("MC baseline")
     g.add_argument("--no-mc", action="store_true", help="do not train the MC baseline")
     g.add_argument("--mc-epochs", type=int, default=None, help="default: the recipe")
+    g.add_argument("--mc-hidden", type=_int_list, default=None,
+                   help="scorer hidden widths, comma-separated (default: the recipe)")
     g.add_argument("--mc-objective", choices=("similarity", "infonce"), default="similarity",
                    help="scorer training (default similarity: regressed, hard negatives)")
     g.add_argument("--mc-candidates", type=int, default=50, help="default N (50..10000)")
@@ -152,7 +154,8 @@ def run(args: argparse.Namespace) -> int:
                            "reading": args.reading,
                            "condition_on_state": args.condition_on_state},
             mc_kwargs={"epochs": args.mc_epochs, "n_candidates": args.mc_candidates,
-                       "objective": args.mc_objective, "hidden": recipe.MC_HIDDEN},
+                       "objective": args.mc_objective,
+                       "hidden": args.mc_hidden or recipe.MC_HIDDEN},
             train_mc=not args.no_mc, mae_max_images=args.mae_max_images or None,
             bic_ks=args.bic_ks, gmm_max_nodes=args.gmm_max_nodes or None,
             checkpoint_dir=ck, resume=not args.no_resume, progress=progress,

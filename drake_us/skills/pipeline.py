@@ -79,8 +79,8 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     """Train MAE, then the GMM policy and the MC baseline on the MAE's features.
 
     ``mae_max_images`` trains the MAE on at most that many evenly spaced frames (neighbouring
-    10 Hz frames are nearly identical); ``gmm_max_nodes`` likewise bounds the nodes the GMM is
-    fitted on (None: every frame); the MC uses every frame. Under ``torchrun`` the MAE
+    10 Hz frames are nearly identical); ``gmm_max_nodes`` likewise bounds the nodes the GMM and
+    the MC scorer are fitted on (None: every frame). Under ``torchrun`` the MAE
     trains on all ranks; only rank 0 continues and returns the model (others return ``None``).
     ``metadata`` is merged into the model's metadata next to a training report.
     """
@@ -170,7 +170,8 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     if train_mc:
         say("MC baseline scorer")
         t4 = time.perf_counter()
-        mc = McBaseline(**mc_kwargs).fit(V, w, progress=progress)
+        gm = evenly_spaced(n, gmm_max_nodes)
+        mc = McBaseline(**mc_kwargs).fit(V[gm], w[gm], progress=progress)
         report["mc"] = {"seconds": time.perf_counter() - t4, "loss_per_epoch": mc.loss_history_}
     report["seconds_total"] = time.perf_counter() - t0
     say("done")

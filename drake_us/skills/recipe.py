@@ -15,9 +15,9 @@ from drake_us.skills.training import MaeTrainConfig
 MAE_RECIPE = MaeConfig(embed_dim=64, depth=2, num_heads=4, decoder_dim=64, decoder_depth=1,
                        decoder_heads=4, feature="readout", aux_weight=1.0, train_mask="random",
                        augment=0.1)
-MAE_TRAIN_RECIPE = MaeTrainConfig(epochs=6, batch_size=64, lr=1e-3)
-MAE_MAX_IMAGES: int | None = 8000  # evenly spaced training frames the MAE sees (None: all)
+MAE_TRAIN_RECIPE = MaeTrainConfig(epochs=4, batch_size=64, lr=1e-3)
+MAE_MAX_IMAGES: int | None = 4000  # evenly spaced training frames the MAE sees (None: all)
 GMM_N_INIT = 1  # EM starts of the GMM (K = 16 full covariances)
-GMM_MAX_NODES: int | None = 20000  # evenly spaced training nodes the GMMs are fitted on
-MC_EPOCHS = 20
+GMM_MAX_NODES: int | None = 20000  # evenly spaced nodes the GMMs and the MC are fitted on
+MC_EPOCHS = 8
 MC_HIDDEN = (128, 128)
