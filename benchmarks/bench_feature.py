@@ -101,8 +101,17 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="append JSON lines here")
+    ap.add_argument("--set", default="", help="extra MaeConfig changes for every trained "
+                    "variant, e.g. aux_weight=3,train_mask=fixed")
+    ap.add_argument("--batch-size", type=int, default=None)
+    ap.add_argument("--lr", type=float, default=None)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    extra = {}
+    for kv in [x for x in args.set.split(",") if x]:
+        k, v = kv.split("=")
+        extra[k] = v if k in ("feature", "train_mask") else (
+            int(v) if k in ("embed_dim", "depth", "num_heads", "decoder_dim") else float(v))
     t0 = time.perf_counter()
     tr = load_split_arrays(args.data, args.task, "train")
     te = load_split_arrays(args.data, args.task, "test")
@@ -156,8 +165,10 @@ def main() -> None:
             print(json.dumps(row), flush=True)
             out.append(row)
             continue
-        cfg = replace(recipe.MAE_RECIPE, **VARIANTS[name])
-        tc = replace(recipe.MAE_TRAIN_RECIPE, epochs=args.epochs, seed=args.seed)
+        cfg = replace(recipe.MAE_RECIPE, **{**VARIANTS[name], **extra})
+        tc = replace(recipe.MAE_TRAIN_RECIPE, epochs=args.epochs, seed=args.seed,
+                     **{k: v for k, v in (("batch_size", args.batch_size), ("lr", args.lr))
+                        if v is not None})
         torch.set_num_threads(args.threads)
         t1 = time.perf_counter()
         model, hist = train_mae(tr.images[sel_mae], cfg, tc, progress=False,
@@ -170,7 +181,8 @@ def main() -> None:
         feat_s = time.perf_counter() - t2
         lat = _feature_time(enc, imgs_test)
         torch.set_num_threads(args.threads)
-        row = {**base, "variant": name, "config": cfg.to_dict(), "loss": hist,
+        row = {**base, "variant": name, "config": cfg.to_dict(), "train": tc.to_dict(),
+               "loss": hist,
                "train_s": train_s, "train_images_per_s": sel_mae.size * args.epochs / train_s,
                "features_per_s": (V.shape[0] + Vt.shape[0]) / feat_s,
                "feature_one_us": 1e6 * lat,
