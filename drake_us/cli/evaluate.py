@@ -173,8 +173,6 @@ def run(args: argparse.Namespace) -> int:
         else "drake-us evaluate " + " ".join(f"{k}={v}" for k, v in vars(args).items()
                                              if k != "func")
     models_dir = args.models if args.models is not None else default_models_dir(args.out)
-    print(f"drake-us evaluate: outputs -> {args.out}, model cache -> {models_dir}",
-          file=sys.stderr)
     try:
         results = run_evaluation(data, tasks, args.out, train, measure, models_dir=models_dir,
                                  retrain=args.retrain, progress=progress, command=command)

@@ -86,6 +86,7 @@ def run_evaluation(data: str | Path, tasks: Sequence[str], out: str | Path,
         ident = dataset_identity(data)
     except DatasetError as e:
         raise EvaluationError(str(e)) from None
+    log(f"drake-us evaluate: outputs -> {out}, model cache -> {models_dir}")
     started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     meta = {"command": command, "data": str(data), "data_identity": ident,
             "machine": machine_description(), "started_utc": started,
