@@ -20,7 +20,7 @@ from drake_us.skills.mae import MaeConfig, MaeEncoder
 from drake_us.skills.mc import McBaseline
 from drake_us.skills.model import SkillModel
 from drake_us.skills.patches import select_fixed_indices
-from drake_us.skills.policy import GmmSkillPolicy, bic_scan, make_transitions
+from drake_us.skills.policy import GmmSkillPolicy, bic_scan, canonical_w, make_transitions
 from drake_us.skills.training import MaeTrainConfig, TrainingError, train_mae
 
 
@@ -59,19 +59,28 @@ def load_split_arrays(path: str | Path, split: str, part: str = "train") -> Trai
                         keys=[tuple(k) for k in keys])
 
 
+def evenly_spaced(n: int, at_most: int | None) -> NDArray[np.int64]:
+    """Indices of at most ``at_most`` evenly spaced rows of ``n`` (all if None or n fewer)."""
+    if at_most is None or n <= at_most:
+        return np.arange(n, dtype=np.int64)
+    return np.linspace(0, n - 1, at_most).astype(np.int64)
+
+
 def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | None = None, *,
                     mae_config: MaeConfig | None = None, mae_train: MaeTrainConfig | None = None,
                     policy_kwargs: dict[str, Any] | None = None,
                     mc_kwargs: dict[str, Any] | None = None, train_mc: bool = True,
                     mae_max_images: int | None = None, fixed_patches: str = "variance",
                     bic_ks: tuple[int, ...] = (4, 8, 12, 16, 20, 24), bic_max_nodes: int = 5000,
+                    gmm_max_nodes: int | None = None,
                     checkpoint_dir: str | Path | None = None, resume: bool = True,
                     progress: bool = True, device: str = "cpu",
                     metadata: dict[str, Any] | None = None) -> SkillModel | None:
     """Train MAE, then the GMM policy and the MC baseline on the MAE's features.
 
     ``mae_max_images`` trains the MAE on at most that many evenly spaced frames (neighbouring
-    10 Hz frames are nearly identical); the GMM and MC use every frame. Under ``torchrun`` the MAE
+    10 Hz frames are nearly identical); ``gmm_max_nodes`` likewise bounds the nodes the GMM and
+    the MC scorer are fitted on (None: every frame). Under ``torchrun`` the MAE
     trains on all ranks; only rank 0 continues and returns the model (others return ``None``).
     ``metadata`` is merged into the model's metadata next to a training report.
     """
@@ -94,14 +103,24 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     sel = np.arange(n)
     if mae_max_images is not None and n > mae_max_images:
         sel = np.linspace(0, n - 1, mae_max_images).astype(np.int64)
+    # The inference patch set is chosen first: the auxiliary head trains on its feature.
+    fixed = select_fixed_indices(images, mae_config.num_kept, method=fixed_patches,
+                                 seed=mae_train.seed)
+    targets = None
+    if mae_config.aux_weight > 0:
+        wc = canonical_w(w)
+        sd = wc.std(0)
+        targets = ((wc - wc.mean(0)) / np.where(sd > 1e-9, sd, 1.0))[sel]
     model, history = train_mae(images[sel], mae_config, mae_train, checkpoint_dir=checkpoint_dir,
-                               resume=resume, progress=progress, device=device)
+                               resume=resume, progress=progress, device=device,
+                               targets=targets, fixed_indices=fixed)
     rank, _ = distributed_context(device)
     if rank != 0:
         return None
     model = model.cpu()
     report["mae"] = {"n_images": int(sel.size), "loss_per_epoch": history,
-                     "seconds": time.perf_counter() - t0, **mae_train.to_dict()}
+                     "seconds": time.perf_counter() - t0, **mae_train.to_dict(),
+                     "config": mae_config.to_dict()}
 
     def say(msg: str) -> None:
         if progress:
@@ -110,8 +129,6 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     say(f"MAE done ({sel.size} images, final loss {history[-1]:.4f}); features of {n} frames")
 
     t1 = time.perf_counter()
-    fixed = select_fixed_indices(images, mae_config.num_kept, method=fixed_patches,
-                                 seed=mae_train.seed)
     encoder = MaeEncoder(model, fixed)
     V = encoder.features(images)
     report["features"] = {"seconds": time.perf_counter() - t1, "fixed_patches": fixed_patches,
@@ -122,12 +139,15 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     say(f"GMM: K={policy.n_components}, n_init={policy.n_init}, {n} nodes")
     if policy.condition_on_state:
         Vt, Wt, Wn = make_transitions(V, w, episode)
-        policy.fit(Vt, Wt, Wn)
+        g = evenly_spaced(Vt.shape[0], gmm_max_nodes)
+        policy.fit(Vt[g], Wt[g], Wn[g])
         frac = policy.unstable_fractions(Vt, Wt)
     else:
         Vt = V
-        policy.fit(V, w)
+        g = evenly_spaced(n, gmm_max_nodes)
+        policy.fit(V[g], w[g])
         frac = policy.unstable_fractions(V)
+    report["policy_nodes"] = int(g.size)
     report["policy"] = {"seconds": time.perf_counter() - t2, "converged": policy.converged_,
                         "n_iter": policy.n_iter_, "bic": policy.bic_,
                         "mean_log_likelihood": policy.train_log_likelihood_,
@@ -150,7 +170,8 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     if train_mc:
         say("MC baseline scorer")
         t4 = time.perf_counter()
-        mc = McBaseline(**mc_kwargs).fit(V, w, progress=progress)
+        gm = evenly_spaced(n, gmm_max_nodes)
+        mc = McBaseline(**mc_kwargs).fit(V[gm], w[gm], progress=progress)
         report["mc"] = {"seconds": time.perf_counter() - t4, "loss_per_epoch": mc.loss_history_}
     report["seconds_total"] = time.perf_counter() - t0
     say("done")
