@@ -13,8 +13,9 @@ a bare name such as ``"ci"`` loads one of them.
 Sections: the station (plant, arm driver, patient, probe, F/T sensor, Meshcat, LCM buses), the
 ``hardware:`` drivers (absent: simulation), ``controller:`` (the MPC, the supervisor with its force
 and staleness limits, the target filter: ``drake_us.control.config``) and ``skill:`` (model and
-rates: ``drake_us.systems.config``). Each limit has one home here, and everything that needs it
-reads it from the scenario.
+rates: ``drake_us.systems.config``), and ``faults:`` (injected faults, empty for a normal run:
+``drake_us.control.faults``). Each limit has one home here, and everything that needs it reads it
+from the scenario.
 
 All quantities are SI (m, s, N, N·m, Pa, Hz). This module deliberately does not use
 ``from __future__ import annotations``: pydrake's loader reads the dataclass field types.
@@ -34,6 +35,7 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 
 from drake_us.cohort import CohortError, check_volunteer_id
 from drake_us.control.config import ScanControllerConfig
+from drake_us.control.faults import FaultConfig, validate_faults
 from drake_us.demos.sensors import FTSensorModel
 from drake_us.hardware.config import HardwareConfig, HardwareConfigError, validate_hardware_config
 from drake_us.resources import scenario_dir, scenario_names
@@ -163,6 +165,8 @@ class Scenario:
     controller: ScanControllerConfig = dc.field(default_factory=ScanControllerConfig)
     #: The learned skill in the loop: model directory and sampling.
     skill: SkillConfig = dc.field(default_factory=SkillConfig)
+    #: Injected faults (``drake_us.control.faults``; docs/reliability.md): empty for a normal run.
+    faults: list[FaultConfig] = dc.field(default_factory=list)
 
 
 def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
@@ -225,6 +229,17 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
             section.validate()
         except ValueError as e:
             raise bad(key, str(e)) from None
+    try:
+        validate_faults(s.faults)
+    except ValueError as e:
+        raise ScenarioError(f"{where}: {e}") from None
+    for i, f in enumerate(s.faults):
+        if f.group == "patient" and not b.enabled:
+            raise bad(f"faults[{i}].kind", f"{f.kind} moves the torso on its breathing joint: "
+                      "needs patient.breathing.enabled: true")
+        if f.kind == "breathing_amplitude" and b.amplitude_m * f.value > 0.03:
+            raise bad(f"faults[{i}].magnitude", f"breathing {b.amplitude_m} m x {f.value} is "
+                      "beyond flank breathing (0.03 m)")
     rate = s.hardware.video.rate_hz if s.hardware is not None else s.probe.image_rate_hz
     period = s.skill.image_period_s or 1.0 / rate
     if s.skill.policy_offset_s >= period:
