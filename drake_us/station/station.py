@@ -28,6 +28,12 @@ Outputs
   ``imu.angular_velocity`` (3, rad/s) and ``imu.acceleration`` (3, m/s², specific force: reads
                         +g up at rest), both in the IMU frame; ideal (noise-free) Drake sensors.
   ``plant.state``, ``plant.contact_results``, ``plant.body_poses``, ``scene_graph.query``.
+
+Faults: the scenario's patient-motion faults (``patient_jolt``, ``patient_away``,
+``breathing_amplitude``; ``drake_us.control.faults``) are part of the breathing joint's desired
+trajectory (``drake_us.systems.faults.PatientMotionSource``); signal faults are injected between
+the station and the controller (``AddFaultInjection``), tissue stiffening in the context
+(``drake_us.station.faults``); docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -91,6 +97,7 @@ from drake_us.station.visualization import (
     add_station_visualization,
     make_meshcat,
 )
+from drake_us.systems.faults import PatientMotionSource
 from drake_us.systems.frame_pose import RelativeFramePose
 from drake_us.systems.ft_sensor import FtSensor
 from drake_us.systems.ultrasound_probe import UltrasoundProbe
@@ -127,8 +134,9 @@ def add_patient(
     """Adds the patient's torso: a body whose frame is S, carrying the compliant torso cylinder.
 
     The cylinder has the anatomy's skin radius R, its axis along S x through (0, 0, R), and the
-    modulus that matches ``law`` (see ``matched_torso``). With breathing the torso slides along
-    −z_S (outward) on a PD-driven prismatic joint; without, it is welded.
+    modulus that matches ``law`` (see ``matched_torso``). With breathing (or a patient-motion
+    fault in ``scenario.faults``) the torso slides along −z_S (outward) on a PD-driven
+    prismatic joint; without, it is welded.
     """
     cfg = scenario.patient
     torso_spec = matched_torso(law, law.torso_radius_m, FACE_AREA_M2, cfg.torso_length_m)
@@ -140,7 +148,8 @@ def add_patient(
     frame_S = plant.AddFrame(FixedOffsetFrame("S", torso.body_frame(), RigidTransform()))
     b = cfg.breathing
     joint = None
-    if b.enabled and b.amplitude_m > 0:
+    moves = any(f.group == "patient" for f in scenario.faults)
+    if b.enabled and (b.amplitude_m > 0 or moves):
         site = plant.AddFrame(FixedOffsetFrame("patient_site", plant.world_frame(), X_WS0))
         joint = plant.AddJoint(
             PrismaticJoint("patient_breathing", site, torso.body_frame(), [0.0, 0.0, -1.0])
@@ -281,7 +290,13 @@ def MakeScanStation(
     # Patient breathing (PD-driven prismatic joint; gravity of the torso held by feed-forward).
     if handles.breathing_joint is not None:
         b = scenario.patient.breathing
-        desired = add_breathing_source(builder, b.amplitude_m, b.period_s)
+        if any(f.group == "patient" for f in scenario.faults):
+            # Breathing with the injected patient motion (drake_us.control.faults).
+            motion = builder.AddNamedSystem("breathing", PatientMotionSource(
+                b.amplitude_m, b.period_s, scenario.faults))
+            desired = motion.get_output_port()
+        else:
+            desired = add_breathing_source(builder, b.amplitude_m, b.period_s)
         builder.Connect(desired, plant.get_desired_state_input_port(handles.instance))
         g = -float(plant.gravity_field().gravity_vector()[2])
         hold = builder.AddSystem(ConstantVectorSource([b.torso_mass_kg * g]))
