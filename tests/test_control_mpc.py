@@ -169,7 +169,10 @@ def test_starting_over_the_limit_retreats_with_slack(arm):
     tr = _run(mpc, sim, 150, IDENTITY, 10.0)
     assert tr.diags[0].status == "ok"
     assert tr.diags[0].normal_velocity < -0.02  # backs off at once, near the speed limit
-    assert np.all(np.diff(tr.force[:20]) < 0)  # monotone decrease while over the limit
+    over = tr.force[:-1] > mpc.force_cap
+    assert np.all(np.diff(tr.force)[over] < 0)  # monotone decrease while over the cap
+    # over the cap the probe may back out faster than max_normal_speed (max_retreat_speed)
+    assert np.argmax(tr.force < mpc.force_cap) <= 10
     assert tr.force[-1] < 12.0
     assert np.all(np.isfinite(tr.q))
 

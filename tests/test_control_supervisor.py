@@ -219,8 +219,8 @@ def test_state_vector_round_trip_and_determinism():
     np.testing.assert_array_equal(s1.to_vector(), s2.to_vector())
     assert e1 == e2 and c1.phase == c2.phase and c1.normal_velocity == c2.normal_velocity
     with pytest.raises(ValueError, match="phase/fault"):
-        SupervisorState.from_vector(np.array([9.0] + [0.0] * 9))
-    with pytest.raises(ValueError, match="expected 10"):
+        SupervisorState.from_vector(np.array([9.0] + [0.0] * (SupervisorState.SIZE - 1)))
+    with pytest.raises(ValueError, match=f"expected {SupervisorState.SIZE}"):
         SupervisorState.from_vector(np.zeros(3))
 
 
@@ -326,21 +326,35 @@ def test_closed_loop_patient_motion_is_absorbed_below_the_limit(arm, q_above):
     assert abs(forces[-20:].mean() - 22.0) < 1.0
 
 
-def test_closed_loop_over_force_from_fast_patient_motion_retracts(arm, q_above):
-    """A 3 cm heave in 0.5 s (6 cm/s, twice the controller's normal speed limit) pushes the force
-    over the limit: the supervisor retracts at once, and once the heave stops the force falls."""
+def test_closed_loop_patient_heave_faster_than_the_normal_speed_limit_is_followed_out(
+        arm, q_above):
+    """A 3 cm heave in 0.5 s (6 cm/s, twice the normal speed limit) during a 20 N scan: the
+    MPC's force bound sees the force rise and backs the probe out faster than the normal speed
+    limit (up to ``max_retreat_speed``), so the force stays below the limit (no fault)."""
 
     def surface(t):
         return -0.03 * float(np.clip((t - 1.6) / 0.5, 0.0, 1.0))
 
     forces, phases, sup = _closed_loop(arm, q_above, 300, surface=surface, policy_fz=20.0)
+    assert sup.state.fault == Fault.NONE and phases[-1] == Phase.SCAN
+    assert forces.max() < sup.config.force_limit
+
+
+def test_closed_loop_over_force_from_a_heave_beyond_the_retreat_speed_retracts(arm, q_above):
+    """A 3 cm heave in 0.06 s (0.5 m/s, beyond ``max_retreat_speed``) pushes the force over the
+    limit: the supervisor retracts on the first tick the measured fz crosses it, and once the
+    heave stops the force falls."""
+
+    def surface(t):
+        return -0.03 * float(np.clip((t - 1.6) / 0.06, 0.0, 1.0))
+
+    forces, phases, sup = _closed_loop(arm, q_above, 300, surface=surface, policy_fz=20.0)
     assert sup.state.fault == Fault.OVER_FORCE
     i = phases.index(Phase.RETRACT)
-    # Retracts on the first tick the measured fz (≈ normal force · cos 12° tilt, measured one tick
-    # earlier) crosses the limit.
+    # fz ≈ normal force · cos 12° tilt, measured one tick earlier.
     cos_tilt = np.cos(np.radians(12.0))
     assert forces[i - 2] * cos_tilt <= sup.config.force_limit + 0.2 < forces[i - 1] * cos_tilt + 0.4
-    stop = int(round(2.1 / DT))  # the heave ends
+    stop = int(round(1.7 / DT))  # the heave has ended
     assert np.all(np.diff(forces[stop + 1 :]) <= 1e-9)
     assert forces[-1] < sup.config.force_limit - 10.0
 

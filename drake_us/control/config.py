@@ -94,6 +94,25 @@ class MpcConfig:
     max_orientation_rate: float = 0.5
     #: Limit on the probe's speed along its axis (m/s); ``step`` can lower it per call.
     max_normal_speed: float = 0.03
+    #: Outward speed (m/s) the plan may use while the force constraint demands a retreat (the
+    #: predicted force would pass the cap within the horizon), whatever ``max_normal_speed``
+    #: is: a patient who jolts towards the probe (a cough, 15 mm in 0.1 s) is followed out.
+    max_retreat_speed: float = 0.3
+    #: The force *bound* (never the cost) extrapolates over the horizon the rate at which the
+    #: measured force rises beyond what the probe's own inward motion explains (the patient
+    #: moving in): the least-squares slope of the last 4 readings less the probe's inward speed
+    #: times the bound's stiffness, when above ``safety_rate_threshold`` (N/s; null disables).
+    #: The plan then backs off before a fast-rising force reaches the cap, instead of one
+    #: measurement after. The rate is held, decaying with ``safety_rate_hold_s`` (s), through
+    #: the readings of the retreat itself (the probe's inertia loads the sensor). 200 N/s: a
+    #: cough (0.15 m/s) on the cohort's flanks gives 250–700 N/s; breathing under 30 N/s.
+    safety_rate_threshold: typing.Optional[float] = 200.0  # noqa: UP045 - pydrake's loader
+    safety_rate_hold_s: float = 0.1
+    #: The force bound's stiffness is ``stiffness_safety_factor · max(k̂, this)`` (N/m): the
+    #: estimate alone can sit far below the tissue's (breathing moves the force without the
+    #: probe moving), and a low k̂ lets the plan push in; 3000 N/m is the stiff end of the
+    #: cohort's flank (1100–3100 N/m, docs/reliability.md).
+    constraint_stiffness_floor: float = 3000.0
     #: Fraction of the model's joint velocity limits that the plan may use.
     velocity_limit_scale: float = 0.8
     #: Velocity limit for joints whose model declares none (rad/s).
@@ -152,6 +171,7 @@ class MpcConfig:
             "horizon_dt", "stiffness_safety_factor",
             "force_time_constant", "orientation_time_constant", "tangential_time_constant",
             "max_orientation_error", "max_orientation_rate", "max_normal_speed",
+            "max_retreat_speed", "constraint_stiffness_floor",
             "velocity_limit_scale", "default_velocity_limit", "w_force", "w_orientation",
             "w_tangential", "w_normal_velocity", "w_velocity", "slack_l1", "slack_l2",
             "osqp_eps_abs", "osqp_eps_rel", "osqp_rho",
@@ -165,6 +185,9 @@ class MpcConfig:
             bad.append("horizon_steps")
         if not 0 <= self.disturbance_gain <= 1 or self.max_disturbance_rate < 0:
             bad.append("disturbance_gain/max_disturbance_rate")
+        if (self.safety_rate_threshold is not None and not self.safety_rate_threshold >= 0) \
+                or not self.safety_rate_hold_s >= 0:
+            bad.append("safety_rate_threshold/safety_rate_hold_s")
         if self.osqp_max_iter < 1 or self.osqp_check_termination < 1:
             bad.append("osqp_max_iter")
         if self.stiffness_safety_factor < 1:
@@ -202,6 +225,10 @@ class SupervisorConfig:
     #: hardware watchdog and drivers read them from here (``drake_us.station.hardware``).
     ft_timeout: float = 0.05
     image_timeout: float = 0.3
+    #: An F/T reading whose six values repeat exactly for this long (s) is a stuck sensor
+    #: (STALE_FT): a live sensor's noise never repeats them. null: not checked (noise-free
+    #: test sensors); the scan controller's default is 0.1 s (``ScanControllerConfig``).
+    ft_stuck_time: typing.Optional[float] = None  # noqa: UP045 - read by pydrake's loader
     hold_duration: float = 0.5
     retract_speed: float = 0.02
     retract_clear_time: float = 0.5
@@ -220,6 +247,8 @@ class SupervisorConfig:
             bad.append("contact_force < approach_force")
         if not self.align_force < self.force_limit - self.force_margin:
             bad.append("align_force < force_limit - force_margin")
+        if self.ft_stuck_time is not None and not self.ft_stuck_time > 0:
+            bad.append("ft_stuck_time (> 0 or null)")
         if bad:
             raise ValueError(f"SupervisorConfig: invalid {', '.join(bad)}")
 
@@ -260,13 +289,20 @@ class ScanControllerConfig:
     #: no disturbance-ramp estimate (on the breathing station it fed bursts of bang-bang normal
     #: velocity; off, the scan-phase force RMSE fell from 0.55 to 0.46 N on volunteer 13 and
     #: from 1.73 to 0.38 N on volunteer 23; docs/scan.md).
+    #: And a stiffness estimate of at least 800 N/m (the cohort's flanks are 1100–3100 N/m):
+    #: with the generic 100 N/m bound, breathing in closed loop (the force changes while the
+    #: probe holds still) drove k̂ to the bound on stiff volunteers (21: 3100 N/m) and the MPC
+    #: limit-cycled at ±2.5 N (docs/reliability.md).
     mpc: MpcConfig = dc.field(default_factory=lambda: MpcConfig(
-        force_time_constant=0.05, feedforward_torque=True, disturbance_gain=0.0))
+        force_time_constant=0.05, feedforward_torque=True, disturbance_gain=0.0,
+        contact=ContactEstimatorConfig(stiffness_bounds=[800.0, 20000.0])))
     #: Feed-forward lead on the smoothed force target in SCAN (s): the MPC is asked for
     #: ``fz + force_lead_s · dfz/dt`` so that it does not lag a ramping target by about that
     #: long; ``target_fz`` (and the force-tracking metric) is the smoothed target itself.
     force_lead_s: float = 0.15
-    supervisor: SupervisorConfig = dc.field(default_factory=SupervisorConfig)
+    #: The supervisor's defaults, with the stuck-F/T check on (0.1 s: 10 samples at 100 Hz).
+    supervisor: SupervisorConfig = dc.field(
+        default_factory=lambda: SupervisorConfig(ft_stuck_time=0.1))
     target_filter: TargetFilterConfig = dc.field(default_factory=TargetFilterConfig)
 
     def __post_init__(self) -> None:

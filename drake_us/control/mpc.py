@@ -48,6 +48,10 @@ _STATUS_OK = "ok"
 _STATUS_FALLBACK = "solver_failed_hold"
 _STATUS_RETREAT = "solver_failed_retreat"
 _STATUS_INVALID = "invalid_input_hold"
+#: Readings in the force-rise slope, and its least-squares weights (per tick, oldest first).
+_RISE_WINDOW = 4
+_RISE_WEIGHTS = (np.arange(_RISE_WINDOW) - 0.5 * (_RISE_WINDOW - 1)) / np.sum(
+    (np.arange(_RISE_WINDOW) - 0.5 * (_RISE_WINDOW - 1)) ** 2)
 
 
 @dataclass(frozen=True)
@@ -246,6 +250,8 @@ class HybridForceOrientationMpc:
         self._axial_d = 0.0
         self._f_pred_next: float | None = None
         self._dist_rate = 0.0
+        self._rise_rate = 0.0
+        self._fz_hist: FloatArray | None = None
 
     # ------------------------------------------------------------------ state
 
@@ -258,6 +264,8 @@ class HybridForceOrientationMpc:
         self._axial_d = 0.0
         self._f_pred_next = None
         self._dist_rate = 0.0
+        self._rise_rate = 0.0
+        self._fz_hist = None
         self.estimator.reset()
 
     def set_anchor(self, p_S: FloatArray | None = None) -> None:
@@ -268,7 +276,7 @@ class HybridForceOrientationMpc:
     @property
     def state_size(self) -> int:
         """Length of ``get_state()``."""
-        return 4 + 8 + 3 + 2 * (self.n + 1) + (self._nx + 2) + 20
+        return 4 + 8 + 4 + _RISE_WINDOW + 1 + 2 * (self.n + 1) + (self._nx + 2) + 20
 
     def get_state(self) -> FloatArray:
         """Everything ``step`` carries between ticks, as one finite vector (for a Drake context):
@@ -287,7 +295,8 @@ class HybridForceOrientationMpc:
                 opt(None if ax is None else np.concatenate([ax[0], ax[1]]), 6),
                 [self._axial_d],
                 opt(self._f_pred_next, 1),
-                [self._dist_rate],
+                [self._dist_rate, self._rise_rate],
+                opt(self._fz_hist, _RISE_WINDOW),
                 opt(self._last_q_cmd, self.n),
                 opt(self.q_nominal, self.n),
                 opt(self._warm, self._nx + 1),
@@ -319,7 +328,9 @@ class HybridForceOrientationMpc:
         f = take(1)
         self._f_pred_next = None if f is None else float(f[0])
         self._dist_rate = float(a[i])
-        i += 1
+        self._rise_rate = float(a[i + 1])
+        i += 2
+        self._fz_hist = take(_RISE_WINDOW)
         self._last_q_cmd = take(self.n)
         self.q_nominal = take(self.n)
         self._warm = take(self._nx + 1)
@@ -416,7 +427,6 @@ class HybridForceOrientationMpc:
         self._axial = (p_SB.copy(), n_SB.copy(), self._axial_d)
         est = self.estimator.update(self._axial_d, d_dot, fz)
         k_hat, b_hat = est.stiffness, est.damping
-        k_con = c.stiffness_safety_factor * k_hat
         f_spring = fz - b_hat * d_dot
         if est.in_contact and self._f_pred_next is not None and c.disturbance_gain > 0:
             rate = (fz - self._f_pred_next) / self.period
@@ -430,6 +440,18 @@ class HybridForceOrientationMpc:
         elif not est.in_contact:
             self._dist_rate = 0.0
         f_dist = self._dist_rate * self.t  # predicted disturbance force at each knot (N)
+        # Force-rise rate the probe's own motion does not explain (the patient moving in): the
+        # least-squares slope of the last readings, less what the probe's inward speed makes at
+        # the bound's stiffness; counted above a threshold (single-tick jumps of the reading,
+        # the probe's inertia on the sensor, average out of the slope), held with a decay.
+        k_in = c.stiffness_safety_factor * max(k_hat, c.constraint_stiffness_floor)
+        hist = np.full(_RISE_WINDOW, fz) if self._fz_hist is None else self._fz_hist
+        self._fz_hist = hist = np.concatenate([hist[1:], [fz]])
+        rise = float(_RISE_WEIGHTS @ hist) / self.period - k_in * max(d_dot, 0.0)
+        if c.safety_rate_threshold is None or rise < c.safety_rate_threshold:
+            rise = 0.0
+        decay = np.exp(-self.period / c.safety_rate_hold_s) if c.safety_rate_hold_s > 0 else 0.0
+        self._rise_rate = max(rise, decay * self._rise_rate)
 
         cap = self.force_cap
         fz_used = float(np.clip(fz_target, 0.0, cap))
@@ -481,21 +503,38 @@ class HybridForceOrientationMpc:
         A = np.zeros((self._n_rows, self._nx + 1))
         A[: 3 * N, : self._nx] = _kron(Dh, Jw)
         A[3 * N : 4 * N, : self._nx] = _kron(Dh, a)
-        A[4 * N :, : self._nx] = _kron(k_con * eye_N + b_hat * Dh, a)
         A[4 * N :, -1] = -1.0
         lb = np.concatenate(
             [np.full(3 * N, -c.max_orientation_rate), np.full(N, -vn_max), np.full(N, -np.inf)]
         )
-        # Force bound on k_con·a·X_k + b̂·a·u_k − s: the cap minus the current spring force and
+        # Force bound on k·a·X_k + b̂·a·u_k − s: the cap minus the current spring force and
         # the rising part of the disturbance ramp — or, when that is already negative beyond
         # reach, a funnel that demands backing off at 80 % of the normal speed limit. The funnel
         # keeps the row feasible so that the slack stays inactive (ADMM converges slowly with an
         # active exact-penalty slack).
+        #
+        # Safety (docs/reliability.md): the bound's stiffness is never below
+        # ``constraint_stiffness_floor`` (a low estimate would let the plan push in); the rise
+        # rate (the patient moving in) counts in the bound only, never the cost. When the bound
+        # demands a retreat within the horizon ("retreat mode"): no interval may move in, the
+        # required retreat is spread linearly over the horizon (a plan cannot put it off to later
+        # knots), the bound uses the plain estimate k̂ (a smaller k asks for more retreat), and
+        # the probe may back out at up to ``max_retreat_speed``.
+        f_now = f_spring
         pending = max(0.0, min(float(a @ (base - q)), c.max_position_lag * d_dot))
-        f_rise = np.maximum(f_dist, 0.0) + k_con * pending
-        f_room = np.maximum(cap - f_spring - f_rise, -0.8 * k_con * vn_max * self.t)
+        f_rise = np.maximum(np.maximum(f_dist, 0.0), self._rise_rate * self.t) + k_in * pending
+        room = cap - f_now - f_rise
+        vn_in, k_row = vn_max, k_in
+        if room[-1] < 0.0:
+            v_out = max(vn_max, c.max_retreat_speed)
+            vn_in, k_row = 0.0, max(k_hat, 1e-6)
+            lb[3 * N : 4 * N] = -v_out
+            room = np.maximum(np.minimum(room, room[-1] * self.t / self.t[-1]),
+                              -0.8 * k_row * v_out * self.t)
+        A[4 * N :, : self._nx] = _kron(k_row * eye_N + b_hat * Dh, a)
+        f_room = room
         ub = np.concatenate(
-            [np.full(3 * N, c.max_orientation_rate), np.full(N, vn_max), f_room]
+            [np.full(3 * N, c.max_orientation_rate), np.full(N, vn_in), f_room]
         )
         self._con.evaluator().UpdateCoefficients(A, lb, ub)
         # Joint limits; never tighter than "stay where you are" so that X = 0 stays feasible.

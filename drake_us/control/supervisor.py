@@ -22,13 +22,14 @@ Phases (``Phase``)::
 * DONE: hold position.
 
 Faults (``Fault``): measured normal force above ``force_limit`` (→ RETRACT at once), contact lost
-in ALIGN/SCAN, a stale F/T reading (any active phase), a stale image (SCAN), a non-finite value in
-any input, and an approach that finds no contact in time. Every hold and retract command keeps
-the MPC's force constraint active and never asks for more force, so no fault response can push
-the force over the limit.
+in ALIGN/SCAN, a stale F/T reading (any active phase: older than ``ft_timeout``, or, with
+``ft_stuck_time`` set, the same six values for that long — a stuck sensor), a stale image (SCAN),
+a non-finite value in any input, and an approach that finds no contact in time. Every hold and
+retract command keeps the MPC's force constraint active and never asks for more force, so no
+fault response can push the force over the limit.
 
 ``supervisor_step(state, inputs, config)`` is a pure function; ``SafetySupervisor`` wraps it with
-the event log. The state is a small frozen dataclass that converts to and from a 10-vector for a
+the event log. The state is a small frozen dataclass that converts to and from a 12-vector for a
 Drake context (``SupervisorState.to_vector`` / ``from_vector``).
 """
 
@@ -82,8 +83,12 @@ class SupervisorState:
     #: Orientation frozen for HOLD/RETRACT/DONE, (w, x, y, z).
     hold_quat: tuple[float, float, float, float] = _IDENTITY
     stop_requested: bool = False
+    #: Fingerprint of the last F/T reading and since when it has repeated exactly (NaN: unset);
+    #: a stuck sensor repeats its six values, a live one's noise never does.
+    ft_fingerprint: float = float("nan")
+    ft_repeat_since_s: float = float("nan")
 
-    SIZE = 10
+    SIZE = 12
 
     def to_vector(self) -> FloatArray:
         return np.array(
@@ -95,6 +100,8 @@ class SupervisorState:
                 *self.hold_quat,
                 float(self.stop_requested),
                 0.0,  # reserved
+                self.ft_fingerprint,
+                self.ft_repeat_since_s,
             ]
         )
 
@@ -116,6 +123,8 @@ class SupervisorState:
             low_force_since_s=float(a[3]),
             hold_quat=tuple(float(v) for v in a[4:8]),
             stop_requested=bool(a[8] > 0.5),
+            ft_fingerprint=float(a[10]),
+            ft_repeat_since_s=float(a[11]),
         )
 
 
@@ -168,6 +177,15 @@ def _finite(x) -> bool:
     return x is not None and bool(np.isfinite(np.asarray(x, dtype=float)).all())
 
 
+#: Weights of the F/T fingerprint: distinct irrationals, so that two different readings share a
+#: fingerprint only by a coincidence of measure zero.
+_FINGERPRINT = np.sqrt(np.array([2.0, 3.0, 5.0, 7.0, 11.0, 13.0]))
+
+
+def _fingerprint(w: FloatArray) -> float:
+    return float(np.dot(w, _FINGERPRINT))
+
+
 def _unit_canonical(q: FloatArray) -> tuple[float, float, float, float]:
     return tuple(float(v) for v in quat_canonical(quat_normalize(np.reshape(q, 4))))
 
@@ -197,6 +215,10 @@ def _detect_fault(
     age = inp.t - inp.wrench_stamp_s
     if age > cfg.ft_timeout:
         return Fault.STALE_FT, f"F/T reading {age * 1e3:.0f} ms old > {cfg.ft_timeout * 1e3:.0f} ms"
+    if cfg.ft_stuck_time is not None and np.isfinite(state.ft_repeat_since_s):
+        same = inp.t - state.ft_repeat_since_s
+        if same >= cfg.ft_stuck_time:
+            return Fault.STALE_FT, f"F/T reading unchanged for {same * 1e3:.0f} ms (stuck)"
     if state.phase == Phase.SCAN:
         img_age = inp.t - inp.image_stamp_s
         if not np.isfinite(img_age) or img_age > cfg.image_timeout:
@@ -221,7 +243,12 @@ def supervisor_step(
     low = fz < cfg.contact_lost_force if np.isfinite(fz) else False
     low_since = (state.low_force_since_s if np.isfinite(state.low_force_since_s) else t) if low \
         else float("nan")
-    state = replace(state, low_force_since_s=low_since)
+    # Stuck-sensor timer: since when the six values have repeated exactly.
+    fp = _fingerprint(w) if w.shape == (6,) else float("nan")
+    repeat_since = (state.ft_repeat_since_s if np.isfinite(state.ft_repeat_since_s) else t) \
+        if fp == state.ft_fingerprint else float("nan")
+    state = replace(state, low_force_since_s=low_since, ft_fingerprint=fp,
+                    ft_repeat_since_s=repeat_since)
 
     fault, msg = _detect_fault(state, inp, cfg)
     new_phase = state.phase
