@@ -13,8 +13,9 @@ a bare name such as ``"ci"`` loads one of them.
 Sections: the station (plant, arm driver, patient, probe, F/T sensor, Meshcat, LCM buses), the
 ``hardware:`` drivers (absent: simulation), ``controller:`` (the MPC, the supervisor with its force
 and staleness limits, the target filter: ``drake_us.control.config``) and ``skill:`` (model and
-rates: ``drake_us.systems.config``). Each limit has one home here, and everything that needs it
-reads it from the scenario.
+rates: ``drake_us.systems.config``), and ``faults:`` (injected faults, empty for a normal run:
+``drake_us.control.faults``). Each limit has one home here, and everything that needs it reads it
+from the scenario.
 
 All quantities are SI (m, s, N, N·m, Pa, Hz). This module deliberately does not use
 ``from __future__ import annotations``: pydrake's loader reads the dataclass field types.
@@ -40,6 +41,7 @@ from drake_us.checks import (
 )
 from drake_us.cohort import CohortError, check_volunteer_id
 from drake_us.control.config import ScanControllerConfig
+from drake_us.control.faults import FaultConfig, validate_faults
 from drake_us.demos.sensors import FTSensorModel
 from drake_us.hardware.config import (
     HardwareConfig,
@@ -217,6 +219,8 @@ class Scenario:
     skill: SkillConfig = dc.field(default_factory=SkillConfig)
     #: The probe's start placement on the skin (default: the vertical start pose at the site).
     placement: PlacementConfig = dc.field(default_factory=PlacementConfig)
+    #: Injected faults (``drake_us.control.faults``; docs/reliability.md): empty for a normal run.
+    faults: list[FaultConfig] = dc.field(default_factory=list)
 
 
 #: The arm's control modes of Drake's iiwa driver (``pydrake.manipulation.ParseIiwaControlMode``).
@@ -324,6 +328,17 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
             "yaw_rad", "tilt_rad", "rock_rad", "offset_x_m", "offset_s_m")):
         raise bad("placement", "the hardware station starts where the arm is: place the probe "
                   "by hand (a placement is for the simulation)")
+    try:
+        validate_faults(s.faults)
+    except ValueError as e:
+        raise ScenarioError(f"{where}: {e}") from None
+    for i, f in enumerate(s.faults):
+        if f.group == "patient" and not b.enabled:
+            raise bad(f"faults[{i}].kind", f"{f.kind} moves the torso on its breathing joint: "
+                      "needs patient.breathing.enabled: true")
+        if f.kind == "breathing_amplitude" and b.amplitude_m * f.value > 0.03:
+            raise bad(f"faults[{i}].magnitude", f"breathing {b.amplitude_m} m x {f.value} is "
+                      "beyond flank breathing (0.03 m)")
     rate = s.hardware.video.rate_hz if s.hardware is not None else s.probe.image_rate_hz
     period = s.skill.image_period_s or 1.0 / rate
     if s.skill.policy_offset_s >= period:
