@@ -18,6 +18,19 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from drake_us.cli import CliError
+from drake_us.demos.dataset import DatasetError
+from drake_us.evaluation import EvaluationError, run_evaluation
+from drake_us.evaluation.run import make_quick_dataset
+from drake_us.evaluation.settings import (
+    SettingsError,
+    full_settings,
+    quick_settings,
+    with_overrides,
+)
+from drake_us.skills.mae import MaeConfigError
+from drake_us.skills.training import MaeTrainConfig, TrainingError
+
 DEFAULT_OUT = Path("runs/evaluate")
 DOCS_MODELS = Path("runs/eval-models")
 
@@ -111,18 +124,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from drake_us.cli import CliError
-    from drake_us.demos.dataset import DatasetError
-    from drake_us.evaluation import EvaluationError, run_evaluation
-    from drake_us.evaluation.run import make_quick_dataset
-    from drake_us.evaluation.settings import (
-        SettingsError,
-        full_settings,
-        quick_settings,
-        with_overrides,
-    )
-    from drake_us.skills.mae import MaeConfigError
-    from drake_us.skills.training import MaeTrainConfig, TrainingError
 
     if args.threads is not None:
         if args.threads < 1:

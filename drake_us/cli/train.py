@@ -15,6 +15,16 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from drake_us.checks import check_range
+from drake_us.cli import CliError
+from drake_us.demos.dataset import DatasetError, file_sha256
+from drake_us.skills import recipe
+from drake_us.skills.mae import MaeConfigError
+from drake_us.skills.model import MANIFEST
+from drake_us.skills.pipeline import fit_skill_model, load_split_arrays
+from drake_us.skills.policy import PolicyError
+from drake_us.skills.training import TrainingError, distributed_context
+
 
 def _int_list(s: str) -> tuple[int, ...]:
     try:
@@ -91,7 +101,6 @@ def check_device(name: str) -> None:
     """``--device`` names a torch device that exists on this machine; ``CliError`` otherwise."""
     import torch
 
-    from drake_us.cli import CliError
 
     try:
         dev = torch.device(name)
@@ -117,15 +126,6 @@ def check_device(name: str) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from drake_us.checks import check_range
-    from drake_us.cli import CliError
-    from drake_us.demos.dataset import DatasetError, file_sha256
-    from drake_us.skills import recipe
-    from drake_us.skills.mae import MaeConfigError
-    from drake_us.skills.model import MANIFEST
-    from drake_us.skills.pipeline import fit_skill_model, load_split_arrays
-    from drake_us.skills.policy import PolicyError
-    from drake_us.skills.training import TrainingError, distributed_context
 
     if args.threads is not None:
         if args.threads < 1:

@@ -37,11 +37,13 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import erf
 
+from drake_us.demos.dataset import DemoDataset
+from drake_us.demos.splits import task_split
 from drake_us.evaluation.metrics import ERROR_NAMES, fps_from_seconds, frame_errors, summarize
 from drake_us.evaluation.models import EvaluationError, TaskModels
 from drake_us.evaluation.reference import downsample32, knn_predict, load_train_pixels
 from drake_us.evaluation.settings import MeasureSettings
-from drake_us.skills.policy import canonical_w
+from drake_us.skills.policy import canonical_w, make_transitions
 
 MC_CHUNK_ELEMENTS = 20_000  # rows x candidates per MC scoring chunk (bounds memory, cache-sized)
 
@@ -101,8 +103,6 @@ def load_test_data(data: str, task: str, models: TaskModels, measure: MeasureSet
     held), the images of ``fps_frames`` evenly spaced frames for timing, the evaluation frames'
     index (``eval_frames`` evenly spaced, or all) and their 32x32 pixels (for the k-NN)."""
 
-    from drake_us.demos.dataset import DemoDataset
-    from drake_us.demos.splits import task_split
 
     with DemoDataset(data) as ds:
         sp = task_split(task).restrict(ds.keys())
@@ -345,7 +345,6 @@ def region_coverage(models: TaskModels, V: NDArray, W: NDArray, measure: Measure
 def _state_rows(models: TaskModels, test: TestData
                 ) -> tuple[list[MethodResult], Callable[[NDArray[np.uint8]], Any] | None]:
     """Next-step prediction ``w_{t+1}`` on consecutive test pairs (policy default m/reading)."""
-    from drake_us.skills.policy import make_transitions
 
     sp, pol, enc = models.state_policy, models.skill.policy, models.skill.encoder
     assert sp is not None

@@ -29,8 +29,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+import drake_us
+from drake_us.demos.dataset import DemoDataset, file_sha256
+from drake_us.demos.splits import task_split
 from drake_us.evaluation.settings import TrainSettings
 from drake_us.skills.model import ModelLoadError, SkillModel
+from drake_us.skills.pipeline import evenly_spaced, fit_skill_model, load_split_arrays
 from drake_us.skills.policy import GmmSkillPolicy, canonical_w, make_transitions
 
 CACHE_VERSION = 2
@@ -56,7 +60,6 @@ class TaskModels:
 
 def skills_fingerprint() -> str:
     """SHA-256 (16 hex) of the skill-learning source: a changed learner invalidates the cache."""
-    import drake_us
 
     root = Path(drake_us.__file__).parent
     h = hashlib.sha256()
@@ -68,7 +71,6 @@ def skills_fingerprint() -> str:
 
 def dataset_identity(path: str | Path) -> str:
     """The stored generator configuration of a synthetic set, else the file's SHA-256."""
-    from drake_us.demos.dataset import DemoDataset, file_sha256
 
     with DemoDataset(path) as ds:
         cfg = ds.attrs.get("generator_config")
@@ -122,9 +124,6 @@ def get_task_models(data: str | Path, task: str, models_dir: str | Path, train: 
     the MAE, its fixed patch set, the feature standardisation, both GMMs and the MC scorer never
     see a test frame.
     """
-    from drake_us.demos.dataset import DemoDataset
-    from drake_us.demos.splits import task_split
-    from drake_us.skills.pipeline import evenly_spaced, fit_skill_model, load_split_arrays
 
     with DemoDataset(data) as ds:
         sp = task_split(task).restrict(ds.keys())

@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from drake_us.demos.dataset import DemoDataset
+from drake_us.demos.splits import task_split
 from drake_us.skills.policy import canonical_w
 
 KNN_K = 10
@@ -62,8 +64,6 @@ def knn_predict(train_x: NDArray, train_w: NDArray, query_x: NDArray, k: int = K
 
 def load_train_pixels(data: str | Path, task: str) -> tuple[NDArray[np.float32], NDArray]:
     """32x32 pixels ``[N, 1024]`` and ``w [N, 10]`` of task ``task``'s training frames."""
-    from drake_us.demos.dataset import DemoDataset
-    from drake_us.demos.splits import task_split
 
     xs, ws = [], []
     with DemoDataset(data) as ds:

@@ -14,6 +14,9 @@ from numpy.typing import NDArray
 
 from drake_us.evaluation.harness import MethodResult, TaskResult
 from drake_us.evaluation.metrics import ERROR_NAMES, ERROR_UNITS, summarize
+from drake_us.evaluation.reference import PAPER_TABLE_OF_TASK, paper_ratios
+from drake_us.skills.gmr import logsumexp
+from drake_us.skills.policy import canonical_w
 
 CSV_FIELDS = ("task", "key", "family", "label", "n_frames", "pose_mean", "pose_std",
               "force_mean", "force_std", "torque_mean", "torque_std", "fps", "fps_frames",
@@ -163,8 +166,6 @@ def tsne_picture(path: Path, nodes_v: NDArray, nodes_w: NDArray, policy: Any, n:
     import matplotlib.pyplot as plt
     from sklearn.manifold import TSNE
 
-    from drake_us.skills.gmr import logsumexp
-    from drake_us.skills.policy import canonical_w
 
     rng = np.random.default_rng(seed)
     k_total = nodes_v.shape[0]
@@ -424,7 +425,6 @@ def verdict_md(results: list[TaskResult]) -> str:
 def paper_md(results: list[TaskResult], pooled: list[MethodResult] | None = None) -> str:
     """Our GMM/MC ratios (default GMM row, 3 sigma, and plain GMR, over MC's best row) and the
     k-NN reference, beside the paper's GMM (3 sigma) / best MC ratios."""
-    from drake_us.evaluation.reference import PAPER_TABLE_OF_TASK, paper_ratios
 
     lines = ["### Beside the paper: mean-error ratio GMM (3σ) / best MC", "",
              "Paper: Table I (its five-task summary) for intra-/inter-patient and the pooled "

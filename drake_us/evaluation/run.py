@@ -19,6 +19,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from drake_us.demos.dataset import DatasetError
+from drake_us.demos.generate import GenerationConfig, generate_dataset
+from drake_us.demos.splits import TASKS, canonical_task_name
 from drake_us.evaluation.harness import TaskResult, evaluate_task
 from drake_us.evaluation.models import EvaluationError, dataset_identity, get_task_models
 from drake_us.evaluation.report import tsne_picture, write_summary, write_task
@@ -31,7 +34,6 @@ QUICK_DURATION_S = 5.0
 
 
 def quick_generation_config() -> Any:
-    from drake_us.demos.generate import GenerationConfig
 
     return GenerationConfig(seed=0, volunteers=QUICK_VOLUNTEERS, demos=5,
                             duration_s=QUICK_DURATION_S, align_s=(1.0, 1.5))
@@ -41,7 +43,6 @@ def make_quick_dataset(path: str | Path, workers: int | None = None,
                        progress: bool = False) -> Path:
     """Generate (or reuse, if it holds exactly this configuration) the small ``--quick`` set:
     3 volunteers x 5 demonstrations x 5 s at 10 Hz (750 frames)."""
-    from drake_us.demos.generate import generate_dataset
 
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -63,8 +64,6 @@ def run_evaluation(data: str | Path, tasks: Sequence[str], out: str | Path,
     """Evaluate ``tasks`` on ``data``, writing everything under ``out``; returns the results."""
     from tqdm import tqdm
 
-    from drake_us.demos.dataset import DatasetError
-    from drake_us.demos.splits import TASKS, canonical_task_name
 
     d_train, d_measure = full_settings()
     train = train or d_train

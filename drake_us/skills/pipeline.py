@@ -16,12 +16,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from drake_us.demos.dataset import DemoDataset
+from drake_us.demos.splits import task_split
 from drake_us.skills.mae import MaeConfig, MaeEncoder
 from drake_us.skills.mc import McBaseline
 from drake_us.skills.model import SkillModel
 from drake_us.skills.patches import select_fixed_indices
 from drake_us.skills.policy import GmmSkillPolicy, bic_scan, canonical_w, make_transitions
-from drake_us.skills.training import MaeTrainConfig, TrainingError, train_mae
+from drake_us.skills.training import MaeTrainConfig, TrainingError, distributed_context, train_mae
 
 
 @dataclass
@@ -40,8 +42,6 @@ def load_split_arrays(path: str | Path, split: str, part: str = "train") -> Trai
 
     Demonstrations of the split that the file lacks are skipped; none present is an error.
     """
-    from drake_us.demos.dataset import DemoDataset
-    from drake_us.demos.splits import task_split
 
     if part not in ("train", "test"):
         raise TrainingError(f"part must be 'train' or 'test', got {part!r}")
@@ -84,7 +84,6 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     trains on all ranks; only rank 0 continues and returns the model (others return ``None``).
     ``metadata`` is merged into the model's metadata next to a training report.
     """
-    from drake_us.skills.training import distributed_context
 
     mae_config = mae_config or MaeConfig()
     mae_train = mae_train or MaeTrainConfig()

@@ -29,7 +29,7 @@ import torch.distributed as dist
 from numpy.typing import NDArray
 
 from drake_us.skills.mae import MaeConfig, MaskedAutoencoder
-from drake_us.skills.patches import check_images
+from drake_us.skills.patches import check_fixed_indices, check_images
 
 CHECKPOINT_NAME = "mae_checkpoint.pt"
 
@@ -120,7 +120,6 @@ def train_mae(images: NDArray[np.uint8], config: MaeConfig | None = None,
     With ``checkpoint_dir``, a checkpoint is written after every epoch and, if ``resume`` and
     one exists for the same configuration, training continues from it.
     """
-    from drake_us.skills.patches import check_fixed_indices
 
     config = config or MaeConfig()
     train = train or MaeTrainConfig()
