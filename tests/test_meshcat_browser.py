@@ -7,8 +7,13 @@ Needs the ``chromium`` browser (Debian: ``apt-get install chromium``; ``.ci/run`
 without it these tests are skipped, and say so.
 """
 
+import base64
+import json
+import os
+import select
 import shutil
 import subprocess
+import time
 
 import cv2
 import numpy as np
@@ -36,29 +41,114 @@ WIDTH, HEIGHT = 1280, 720
 #: Meshcat's default camera: a three.js PerspectiveCamera with a 75° vertical field of view.
 FOV_DEG = 75.0
 SIM_S = 1.5
+#: Every wait on the browser ends by then (s): a hung browser fails the test, it does not hang it.
+TIMEOUT_S = 180.0
+#: True once the page's Meshcat scene holds the monitor's screen mesh (sent by the live server
+#: over its web socket after the page loads; decoded from the saved file when it loads).
+SCENE_READY_JS = """(() => { try {
+  return "<object>" in viewer.scene_tree.children.drake.children.ultrasound
+                             .children.monitor.children.screen.children;
+} catch (e) { return false; } })()"""
+TWO_FRAMES_JS = "new Promise(r => requestAnimationFrame(() => requestAnimationFrame(() => r(1))))"
 
 
-def screenshot(url: str, png, profile, wait_ms: int = 0) -> np.ndarray:
-    """Opens ``url`` in headless Chromium and returns its screenshot (BGR, HEIGHT × WIDTH).
+class HeadlessChromium:
+    """Headless Chromium driven over the DevTools protocol on a pipe (its fds 3 and 4).
 
-    ``wait_ms``: virtual time the page gets first (the live page fills its scene over the web
-    socket after loading; the saved file draws on its first frame).
+    Real-time waits on the page itself (``--screenshot`` with ``--virtual-time-budget`` hangs at
+    random on the live page: virtual time does not advance while its web socket is open).
     """
-    cmd = [
-        CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-        "--no-first-run", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", f"--user-data-dir={profile}", f"--screenshot={png}",
-        f"--window-size={WIDTH},{HEIGHT}",
-    ]
-    if wait_ms:
-        cmd.append(f"--virtual-time-budget={int(wait_ms)}")
-    cmd.append(url)
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    image = cv2.imread(str(png))
-    if proc.returncode != 0 or image is None:
-        raise AssertionError(f"chromium failed (rc {proc.returncode}): {proc.stderr[-2000:]}")
-    assert image.shape == (HEIGHT, WIDTH, 3)
-    return image
+
+    def __init__(self, profile) -> None:
+        to_browser_r, to_browser_w = os.pipe()
+        from_browser_r, from_browser_w = os.pipe()
+        high = [os.dup(fd) for fd in (to_browser_r, from_browser_w)]  # fds above 4
+
+        def child() -> None:
+            os.dup2(high[0], 3)
+            os.dup2(high[1], 4)
+
+        self._proc = subprocess.Popen(
+            [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+             "--no-first-run", "--disable-background-networking", "--disable-component-update",
+             "--disable-sync", f"--user-data-dir={profile}", f"--window-size={WIDTH},{HEIGHT}",
+             "--remote-debugging-pipe", "about:blank"],
+            pass_fds=(3, 4), preexec_fn=child,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+        for fd in (to_browser_r, from_browser_w, *high):
+            os.close(fd)
+        self._out = os.fdopen(to_browser_w, "wb", buffering=0)
+        self._in = from_browser_r
+        self._buffer = b""
+        self._id = 0
+        self._deadline = time.monotonic() + TIMEOUT_S
+        self._session = None
+
+    def _message(self) -> dict:
+        while b"\0" not in self._buffer:
+            left = self._deadline - time.monotonic()
+            if left <= 0 or not select.select([self._in], [], [], left)[0]:
+                raise AssertionError(f"chromium did not answer within {TIMEOUT_S:.0f} s")
+            chunk = os.read(self._in, 1 << 20)
+            if not chunk:
+                raise AssertionError(f"chromium exited (rc {self._proc.poll()})")
+            self._buffer += chunk
+        message, self._buffer = self._buffer.split(b"\0", 1)
+        return json.loads(message)
+
+    def _call(self, method: str, session: str | None = None, **params) -> dict:
+        self._id += 1
+        request = {"id": self._id, "method": method, "params": params}
+        if session:
+            request["sessionId"] = session
+        self._out.write(json.dumps(request).encode() + b"\0")
+        while True:
+            reply = self._message()
+            if reply.get("id") == self._id:
+                if "error" in reply:
+                    raise AssertionError(f"chromium {method}: {reply['error']}")
+                return reply["result"]
+
+    def evaluate(self, expression: str, await_promise: bool = False):
+        result = self._call("Runtime.evaluate", self._session, expression=expression,
+                            returnByValue=True, awaitPromise=await_promise)
+        if "exceptionDetails" in result:
+            raise AssertionError(f"page script failed: {result['exceptionDetails']}")
+        return result["result"].get("value")
+
+    def screenshot(self, url: str, ready_js: str) -> np.ndarray:
+        """Opens ``url`` in a new tab, waits until ``ready_js`` is true and two frames are drawn,
+        and returns the page's screenshot (BGR, HEIGHT × WIDTH)."""
+        target = self._call("Target.createTarget", url="about:blank")["targetId"]
+        self._session = self._call("Target.attachToTarget", targetId=target,
+                                   flatten=True)["sessionId"]
+        self._call("Emulation.setDeviceMetricsOverride", self._session, width=WIDTH,
+                   height=HEIGHT, deviceScaleFactor=1, mobile=False)
+        self._call("Page.navigate", self._session, url=url)
+        while not self.evaluate(ready_js):
+            if time.monotonic() > self._deadline:
+                raise AssertionError(f"{url}: the scene did not arrive within {TIMEOUT_S:.0f} s")
+            time.sleep(0.25)
+        self.evaluate(TWO_FRAMES_JS, await_promise=True)
+        data = self._call("Page.captureScreenshot", self._session, format="png")["data"]
+        self._call("Target.closeTarget", targetId=target)
+        image = cv2.imdecode(np.frombuffer(base64.b64decode(data), np.uint8), cv2.IMREAD_COLOR)
+        assert image is not None and image.shape == (HEIGHT, WIDTH, 3), "bad screenshot"
+        return image
+
+    def close(self) -> None:
+        try:
+            self._call("Browser.close")
+        except AssertionError:
+            pass
+        try:
+            self._proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        self._out.close()
+        os.close(self._in)
 
 
 def project(points_W, camera_W, target_W) -> np.ndarray:
@@ -95,9 +185,15 @@ def shot(tmp_path_factory):
     image = station.GetOutputPort("ultrasound.image").Eval(
         station.GetMyContextFromRoot(context)).data[:, :, 0].copy()
     assert meshcat.web_url().startswith("http://localhost:")
-    live = screenshot(meshcat.web_url(), tmp / "live.png", tmp / "profile_live", wait_ms=3000)
-    save_recording(meshcat, html)
-    saved = screenshot(html.as_uri(), tmp / "html.png", tmp / "profile_html")
+    browser = HeadlessChromium(tmp / "profile")
+    try:
+        live = browser.screenshot(meshcat.web_url(), SCENE_READY_JS)
+        save_recording(meshcat, html)
+        saved = browser.screenshot(html.as_uri(), SCENE_READY_JS)
+    finally:
+        browser.close()
+    cv2.imwrite(str(tmp / "live.png"), live)
+    cv2.imwrite(str(tmp / "html.png"), saved)
     plant = station.GetSubsystemByName("plant")
     p_WP0 = probe_start_position(plant, plant.GetFrameByName("probe_face"))
     camera, target, X_WM = view_layout(p_WP0, scenario.meshcat)
