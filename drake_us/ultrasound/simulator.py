@@ -211,8 +211,9 @@ class UltrasoundSimulator:
         self._k_ax = _gauss_kernel(max(sigma_z / pr.sample_spacing_m, 0.5))
         self._k_lat = _gauss_kernel(pr.lateral_psf_lines)
         rng = np.random.default_rng(patient.seed + 1)
-        self._noise = (rng.normal(size=(2, self._L, self._S)) * (pr.noise_level / np.sqrt(2))
-                       ).astype(np.float32)
+        # Electronic noise (in-phase, quadrature), interleaved [L, S, 2] as the PSF output.
+        self._noise_iq = (rng.normal(size=(2, self._L, self._S)) * (pr.noise_level / np.sqrt(2))
+                          ).astype(np.float32).transpose(1, 2, 0).copy()
         # The compression law's constants (Patient.indentation_m; properties recomputed per call).
         self._stiffness = patient.contact_stiffness_n_per_m
         self._max_indent = patient.max_indentation_m
@@ -263,9 +264,9 @@ class UltrasoundSimulator:
         self._inv_dz64 = 1.0 / pr.sample_spacing_m
         dtheta = pr.sector_angle_rad / (pr.elements - 1)
         r = pr.radius_m + pr.sample_depths_m
-        self._inv_rdtheta = (1.0 / (r * dtheta)).astype(np.float32)[None, :]
-        self._inv_rdtheta_flat = np.ascontiguousarray(
-            np.broadcast_to(self._inv_rdtheta, (self._L, self._S))).reshape(-1)
+        # 1 / (r dtheta) (lateral sample spacing at each depth), per flat sample index.
+        inv_rdtheta = (1.0 / (r * dtheta)).astype(np.float32)
+        self._inv_rdtheta_flat = np.tile(inv_rdtheta, self._L)
         # Fine lookup table depth -> layer label (0.02 mm bins from 20 mm above the skin).
         res = 2e-5
         d0 = -0.02
@@ -317,7 +318,6 @@ class UltrasoundSimulator:
         self._gram_pick = np.array([0, 1, 4, 2, 5, 8])
         # Flat offsets of each line's row in the [L, n+2] wall-segment tables.
         self._row_off = (np.arange(self._L) * self._seg_phi.size).astype(np.intp)[:, None]
-        self._noise_iq = np.ascontiguousarray(np.moveaxis(self._noise, 0, -1))  # [L, S, 2]
         if patient.ribs:
             self._rib_lo = np.float32(min(r.depth_m - r.half_depth_m for r in patient.ribs))
             self._rib_hi = np.float32(max(r.depth_m + r.half_depth_m for r in patient.ribs))
