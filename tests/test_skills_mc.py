@@ -97,11 +97,13 @@ def test_similarity_scorer_does_not_get_worse_with_more_samples():
 
 def test_objective_is_a_setting_and_old_models_read_as_infonce(fitted):
     mc, V, W = fitted
-    assert mc.objective == "similarity" and mc.settings()["objective"] == "similarity"
+    assert mc.objective == "infonce" and mc.settings()["objective"] == "infonce"
     settings = {k: v for k, v in mc.settings().items()
                 if k not in ("objective", "hard_negatives", "hard_scale")}
     old = McBaseline.from_arrays(settings, mc.get_params_arrays())
     assert old.objective == "infonce"
+    assert McBaseline.from_arrays({**settings, "objective": "similarity"},
+                                  mc.get_params_arrays()).objective == "similarity"
     with pytest.raises(PolicyError, match="objective"):
         McBaseline(objective="ranking")
     with pytest.raises(PolicyError, match="hard"):

@@ -79,7 +79,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="K of the state-conditioned policy")
     g.add_argument("--mc-epochs", type=int, default=None, help="MC scorer epochs")
     g.add_argument("--mc-objective", choices=("similarity", "infonce"), default=None,
-                   help="MC scorer training (default similarity: hard negatives)")
+                   help="MC scorer training (default infonce; similarity: hard negatives)")
     g.add_argument("--width", type=int, default=None, help="MAE encoder width")
     g.add_argument("--depth", type=int, default=None, help="MAE encoder blocks")
     g.add_argument("--feature", default=None,

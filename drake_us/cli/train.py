@@ -81,8 +81,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--mc-epochs", type=int, default=None, help="default: the recipe")
     g.add_argument("--mc-hidden", type=_int_list, default=None,
                    help="scorer hidden widths, comma-separated (default: the recipe)")
-    g.add_argument("--mc-objective", choices=("similarity", "infonce"), default="similarity",
-                   help="scorer training (default similarity: regressed, hard negatives)")
+    g.add_argument("--mc-objective", choices=("similarity", "infonce"), default="infonce",
+                   help="scorer training (default infonce; similarity: regressed, hard negatives)")
     g.add_argument("--mc-candidates", type=int, default=50, help="default N (50..10000)")
     p.set_defaults(func=run)
 

@@ -29,8 +29,8 @@ class TrainSettings:
     components/n_init/reg_covar: the image-only GMM policy (the paper: K = 16); gmm_max_nodes:
     both GMMs are fitted on at most this many evenly spaced training nodes (None: all).
     state_components: K of the state-conditioned policy ``(v_t, w_t) -> w_{t+1}`` (60-D nodes).
-    mc_epochs/mc_hidden/mc_objective: the MC scorer (``similarity``: regressed similarity with
-    hard negatives; ``infonce``: the earlier contrastive scorer; drake_us.skills.mc).
+    mc_epochs/mc_hidden/mc_objective: the MC scorer (``infonce``: the contrastive scorer, default;
+    ``similarity``: regressed similarity with hard negatives; drake_us.skills.mc).
     """
 
     mae: MaeConfig = field(default_factory=lambda: recipe.MAE_RECIPE)
@@ -43,7 +43,7 @@ class TrainSettings:
     state_components: int = 16
     mc_epochs: int = recipe.MC_EPOCHS
     mc_hidden: tuple[int, ...] = recipe.MC_HIDDEN
-    mc_objective: str = "similarity"
+    mc_objective: str = "infonce"
 
     def __post_init__(self) -> None:
         if self.components < 1 or self.state_components < 1 or self.n_init < 1:

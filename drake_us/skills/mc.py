@@ -5,7 +5,8 @@ fits an image feature ``v``. Online, N candidates are drawn uniformly from the t
 (the empirical training distribution) and the best-scoring one is returned; N is configurable
 (50 .. 10,000). Two training objectives (``objective``):
 
-- ``similarity`` (default; DESIGN.md point 5): the scorer regresses the negative squared
+- ``similarity`` (DESIGN.md point 5; not yet the default: on the benchmark it under-fits and
+  is worse than the training mean, docs/skills.md): the scorer regresses the negative squared
   distance ``-|w_c - w_i|^2 / 10`` (standardised units) between a candidate ``w_c`` and the
   true ``w_i`` of ``v_i``. The candidates of each true pair are ``group_size - 1`` other
   training ``w`` of the batch plus ``hard_negatives`` near misses ``w_i + noise`` (noise scales
@@ -13,7 +14,7 @@ fits an image feature ``v``. Online, N candidates are drawn uniformly from the t
   pair from a random one. The optimal regressor is ``-E[|w_c - w|^2 | v]``, whose arg-max over
   candidates is the candidate closest to the posterior mean, so best-of-N does not get worse as
   N grows (it converges to the nearest pool point to that mean).
-- ``infonce`` (the earlier scorer, kept for comparison): the cross-entropy of picking ``w_i``
+- ``infonce`` (the default, the earlier scorer): the cross-entropy of picking ``w_i``
   among its group's candidates (easy in-batch negatives). It learns roughly
   ``log p(w|v) / p(w)``; its arg-max over many candidates favours tail values of ``w``, so
   best-of-N degrades with N (measured, docs/results.md).
@@ -58,7 +59,7 @@ class McBaseline:
     def __init__(self, hidden: tuple[int, ...] = (256, 64), n_candidates: int = 50,
                  epochs: int = 10, batch_size: int = 256, group_size: int = 32,
                  lr: float = 1e-3, weight_decay: float = 1e-4, temperature: float = 1.0,
-                 max_pool: int = 20000, seed: int = 0, objective: str = "similarity",
+                 max_pool: int = 20000, seed: int = 0, objective: str = "infonce",
                  hard_negatives: int = 16, hard_scale: tuple[float, float] = (0.03, 1.0)
                  ) -> None:
         self.hidden = tuple(int(h) for h in hidden)
