@@ -126,15 +126,15 @@ def check_device(name: str) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-
     if args.threads is not None:
         if args.threads < 1:
             raise CliError(f"--threads must be >= 1, got {args.threads}")
         torch.set_num_threads(args.threads)
     check_device(args.device)
-    check_range(args.lr, "--lr", 0.0, 1.0, lo_open=True, error=CliError)
-    check_range(args.reg_covar, "--reg-covar", 0.0, 1.0, lo_open=True, error=CliError)
-    check_range(args.m_sigma, "--m-sigma", 0.0, 10.0, lo_open=True, error=CliError)
+    for value, flag, hi in ((args.lr, "--lr", 1.0), (args.reg_covar, "--reg-covar", 1.0),
+                            (args.m_sigma, "--m-sigma", 10.0)):
+        if value is not None:  # None: the recipe's value
+            check_range(value, flag, 0.0, hi, lo_open=True, error=CliError)
     if not args.data.is_file():
         raise CliError(f"--data {args.data}: no such file")
     if args.out.exists() and not args.out.is_dir():
