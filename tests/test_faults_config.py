@@ -190,9 +190,16 @@ def test_patient_displacement_breathing_jolt_away_and_amplitude():
                                                                             abs=1e-9)
 
 
-def test_tissue_modulus_scale_and_change_times():
+def test_tissue_modulus_scale_ramps_in_steps_and_change_times_cover_them():
     f = [F("tissue_stiffening", 2.0, duration=1.0, magnitude=3.0)]
-    assert tissue_modulus_scale(f, 1.9) == 1.0
-    assert tissue_modulus_scale(f, 2.5) == 3.0
+    assert tissue_modulus_scale(f, 1.99) == 1.0
+    assert tissue_modulus_scale(f, 2.0) == pytest.approx(1.2)   # first of 10 steps
+    assert tissue_modulus_scale(f, 2.1) == pytest.approx(2.2)
+    assert tissue_modulus_scale(f, 2.5) == pytest.approx(3.0)
+    assert tissue_modulus_scale(f, 2.99) == pytest.approx(1.2)  # relaxing
     assert tissue_modulus_scale(f, 3.0) == 1.0
-    assert tissue_change_times(f) == [2.0, 3.0]
+    times = tissue_change_times(f)
+    assert times[0] == 2.0 and times[-1] == 3.0 and len(times) == 22
+    # piecewise constant between the change times
+    for a, b in zip(times[:-1], times[1:], strict=True):
+        assert tissue_modulus_scale(f, a) == tissue_modulus_scale(f, 0.5 * (a + b))

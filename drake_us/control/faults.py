@@ -77,7 +77,8 @@ _KINDS = (
     FaultKind("breathing_amplitude", "patient", 3.0, 8.0, "factor", (0.0, 10.0),
               "breathing amplitude x magnitude for the duration (smooth 0.5 s ramps)"),
     FaultKind("tissue_stiffening", "tissue", 3.0, 2.0, "factor", (0.05, 10.0),
-              "torso hydroelastic modulus x magnitude for the duration (tensed muscles)"),
+              "torso hydroelastic modulus x magnitude for the duration (tensed muscles), "
+              "ramped over 0.2 s at both ends"),
     FaultKind("policy_nan", "policy", 0.0, 0.3, "-", (0.0, 0.0),
               "policy outputs NaN (orientation and wrench targets)"),
     FaultKind("policy_ood", "policy", 200.0, 1.0, "N", (-1000.0, 1000.0),
@@ -90,6 +91,9 @@ FAULT_KINDS: dict[str, FaultKind] = {k.name: k for k in _KINDS}
 TARGET_JUMP_FORCE_N = 10.0
 #: Ramp (s) at each end of a breathing-amplitude window (shorter windows ramp over a quarter).
 BREATHING_RAMP_S = 0.5
+#: Muscles tense (and relax) over this long (s); the modulus follows in TISSUE_STEPS steps.
+TISSUE_RAMP_S = 0.2
+TISSUE_STEPS = 10
 
 
 @dc.dataclass
@@ -321,19 +325,35 @@ def patient_displacement(t: float, amplitude_m: float, period_s: float,
     return b * scale + d, db * scale + b * dscale + v
 
 
+def _tissue_ramp(f: FaultConfig) -> float:
+    return min(TISSUE_RAMP_S, 0.5 * f.duration)
+
+
 def tissue_modulus_scale(faults: typing.Sequence[FaultConfig], t: float) -> float:
-    """The factor on the torso's hydroelastic modulus at ``t`` (product of active faults)."""
+    """The factor on the torso's hydroelastic modulus at ``t`` (product over the faults): each
+    goes from 1 to its magnitude and back in ``TISSUE_STEPS`` equal steps over ``TISSUE_RAMP_S``
+    at the start and the end of its window (a staircase: the run loop applies it at
+    ``tissue_change_times``)."""
     out = 1.0
     for f in faults:
-        if f.kind == "tissue_stiffening" and f.active(t):
-            out *= f.value
+        if f.kind != "tissue_stiffening" or not f.active(t):
+            continue
+        r = _tissue_ramp(f)
+        up = (t - float(f.start_s)) / r
+        down = (f.end_s - t) / r
+        frac = min(1.0, (math.floor(up * TISSUE_STEPS) + 1) / TISSUE_STEPS,
+                   math.ceil(down * TISSUE_STEPS - 1e-9) / TISSUE_STEPS)
+        out *= 1.0 + (f.value - 1.0) * max(frac, 0.0)
     return out
 
 
 def tissue_change_times(faults: typing.Sequence[FaultConfig]) -> list[float]:
-    """Sorted times (s) at which ``tissue_modulus_scale`` changes."""
+    """Sorted times (s) at which ``tissue_modulus_scale`` may change (the steps of the ramps)."""
     out = set()
     for f in faults:
         if f.kind == "tissue_stiffening":
-            out.update((float(f.start_s), f.end_s))
+            r = _tissue_ramp(f)
+            for k in range(TISSUE_STEPS + 1):
+                out.add(round(float(f.start_s) + k * r / TISSUE_STEPS, 9))
+                out.add(round(f.end_s - k * r / TISSUE_STEPS, 9))
     return sorted(out)
