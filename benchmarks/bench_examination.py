@@ -49,9 +49,9 @@ def bench_reach(volunteers: list[int], n: int, seed: int) -> dict:
 
 def sweep_episode(patient, n: int = 600, rate_hz: float = 10.0):
     """A 60 s path: long-axis fan sweep, a quarter turn, a short-axis fan sweep; rendered."""
-    from drake_us.examination.scores import EpisodeRun
     from drake_us.geometry import quat_from_axis_angle, quat_multiply
     from drake_us.ultrasound import UltrasoundSimulator
+    from drake_us.views import EpisodeRun
 
     t = np.arange(n) / rate_hz
     q0, p0 = patient.kidney_long_axis_pose()
@@ -69,7 +69,7 @@ def sweep_episode(patient, n: int = 600, rate_hz: float = 10.0):
 
 def bench_scores(volunteer: int) -> dict:
     from drake_us.anatomy import make_patient
-    from drake_us.examination.scores import EpisodeScorer
+    from drake_us.views import EpisodeScorer
 
     patient = make_patient(volunteer)
     run = sweep_episode(patient)
@@ -100,11 +100,11 @@ def expert_episode(volunteer: int, scan_s: float, scenario: str = "sim", seed: i
     from drake_us.anatomy import make_patient
     from drake_us.cohort import volunteer as cohort_volunteer
     from drake_us.control import Phase, SupervisorConfig
-    from drake_us.examination.scores import EpisodeRun, EpisodeScorer
     from drake_us.station import MakeScanStation, load_scenario, seed_station_context
     from drake_us.systems.controller import ScanControllerConfig
     from drake_us.systems.episode_recorder import EpisodeRecorder
     from drake_us.systems.expert import AddExpertScanController, expert_habits
+    from drake_us.views import EpisodeRun, EpisodeScorer
 
     sc = load_scenario(scenario, overrides=[f"volunteer={volunteer}", "meshcat.enabled=false"])
     builder = DiagramBuilder()

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from drake_us.anatomy import Tissue, make_patient
-from drake_us.examination.scores import (
+from drake_us.geometry import matrix_to_quat
+from drake_us.ultrasound import UltrasoundSimulator, kidney_fraction
+from drake_us.views import (
     SCAN_PHASE,
     EpisodeRun,
     EpisodeScorer,
@@ -30,8 +32,6 @@ from drake_us.examination.scores import (
     t_interval,
     wilson_interval,
 )
-from drake_us.geometry import matrix_to_quat
-from drake_us.ultrasound import UltrasoundSimulator, kidney_fraction
 
 N_PIX = 224 * 224
 

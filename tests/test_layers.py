@@ -21,7 +21,7 @@ LAYERS = {
     "geometry": 0, "cohort": 0, "resources": 0, "checks": 0, "engine": 0,
     "anatomy": 1,
     "ultrasound": 2,
-    "demos": 3, "control": 3, "arm": 3,
+    "demos": 3, "control": 3, "arm": 3, "views": 3,
     "skills": 4, "hardware": 4,
     "systems": 5,
     "station": 6,

@@ -66,7 +66,12 @@ def test_closed_loop_phases_and_safety(ci_run):
     dd = m["distribution_distance"]
     assert dd["n_demos"] == 1 and np.isfinite(dd["energy_distance"])
     assert m["policy_fps"] > 0 and m["realtime_factor"] > 0
-    assert "force RMSE" in summary(ci_run)
+    # The examination's ground-truth scores: the nominal view cuts the kidney along its long
+    # axis, so the plane covers part of it and is no short-axis view.
+    v = m["views"]
+    assert 0.01 < v["coverage"] < 1.0 and v["short_axis_acquired"] is False
+    assert isinstance(v["long_axis_acquired"], bool) and v["long_axis_longest_hold_s"] >= 0
+    assert "force RMSE" in summary(ci_run) and "examination: long axis" in summary(ci_run)
 
 
 def test_closed_loop_outputs(ci_run):

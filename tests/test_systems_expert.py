@@ -165,7 +165,7 @@ def test_closed_loop_on_the_ci_station(habits):
     assert L["fz"][2].max() < 25.0 and L["fz"][2, -1] > 2.0
     # the recorded frames are what the examination scores read
     from drake_us.anatomy import make_patient
-    from drake_us.examination.scores import EpisodeRun, EpisodeScorer
+    from drake_us.views import EpisodeRun, EpisodeScorer
 
     run = EpisodeRun(**rec.arrays())
     assert len(run) == 25 and run.scan.sum() >= 10

@@ -13,7 +13,7 @@ station noise, and an episode gives the same result in this process, a worker pr
 worker.
 
 ``run_benchmark(plan)`` fans the episodes out with ``drake_us.engine.map_tasks`` and aggregates
-per policy (and split) with ``drake_us.examination.scores.aggregate``; ``format_results`` writes
+per policy (and split) with ``drake_us.views.aggregate``; ``format_results`` writes
 one table with the policies side by side.
 
 Presets (``PRESETS``): ``tiny`` (CI: one volunteer, one placement, two policies, 1.5 s scans on
@@ -40,16 +40,6 @@ from drake_us.demos.dataset import DatasetError
 from drake_us.demos.splits import task_split
 from drake_us.engine import map_tasks
 from drake_us.examination.placements import Placement, PlacementError, Reachability
-from drake_us.examination.scores import (
-    EpisodeRun,
-    EpisodeScorer,
-    EpisodeScores,
-    ViewScore,
-    aggregate,
-    format_table,
-    long_axis_reference,
-    plane_coverage,
-)
 from drake_us.geometry import quat_geodesic_deg
 from drake_us.scan.metrics import distribution_distance, scan_metrics
 from drake_us.scan.recording import logs_to_arrays
@@ -66,6 +56,16 @@ from drake_us.scan.run import (
 from drake_us.skills import ModelLoadError
 from drake_us.station import ScenarioError, load_scenario
 from drake_us.systems.scan import load_skill_model
+from drake_us.views import (
+    EpisodeRun,
+    EpisodeScorer,
+    EpisodeScores,
+    ViewScore,
+    aggregate,
+    format_table,
+    long_axis_reference,
+    plane_coverage,
+)
 
 #: The inter-patient split's test volunteers (never in the inter-patient model's training).
 INTER_PATIENT_TEST = tuple(sorted({v for v, _ in task_split("inter-patient").test}))

@@ -23,9 +23,9 @@ import numpy as np
 
 from drake_us.anatomy import Tissue, make_patient
 from drake_us.demos.dataset import DemoDataset
-from drake_us.examination.scores import ScoreConfig, kidney_voxels
 from drake_us.geometry import quat_geodesic_deg
 from drake_us.scan.run import DEMO_ALIGN_S
+from drake_us.views import ScoreConfig, kidney_voxels
 
 #: At most this many (volunteer, case) rows per picture.
 MAX_ROWS = 6

@@ -34,6 +34,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from drake_us.anatomy import make_patient
 from drake_us.arm import default_arm_positions, make_arm_plant
 from drake_us.checks import MAX_REALTIME_RATE, MAX_SCAN_DURATION_S, check_range, user_error_message
 from drake_us.cohort import CohortError, check_volunteer_id, volunteer
@@ -65,6 +66,7 @@ from drake_us.systems.scan import (
     station_image_period,
     station_scan_frame,
 )
+from drake_us.views import EpisodeRun, EpisodeScorer
 
 #: The demonstrations for the distribution distance, if present (relative to the working
 #: directory: where ``drake-us dataset generate --out data/benchmark.h5`` writes them).
@@ -371,7 +373,8 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
         if not options.headless:
             print(f"Meshcat: {meshcat.web_url()}", file=out, flush=True)
     video_path = out_dir / "frames.mp4" if options.video else None
-    diagram, parts = build_scan_diagram(scenario, model, options, meshcat, video_path)
+    diagram, parts = build_scan_diagram(scenario, model, options, meshcat, video_path,
+                                        episode_recorder=True)
     rec = parts["recorder"]
     if rec.video_error:
         notes.append(rec.video_error)
@@ -425,6 +428,7 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
         DEFAULT_DEMOS if DEFAULT_DEMOS.is_file() else None)
     m["distribution_distance"] = _distance_to_demos(demos_path, options.volunteer, control,
                                                     parts, scenario, notes)
+    m["views"] = view_scores(parts["episode_recorder"], options.volunteer, notes)
     m["notes"] = notes
 
     # The run is finished: every output is written even if one of them fails, and the first
@@ -493,8 +497,35 @@ def _distance_to_demos(demos_path: Path | None, volunteer: int, control: dict, p
     return dd
 
 
+def view_scores(episode_recorder, volunteer: int, notes: list[str]) -> dict | None:
+    """The examination's ground-truth scores of this run (``drake_us.views``: long-axis and
+    short-axis view acquired, time to acquire, longest hold, sweep coverage), or None with a
+    note. Never raises: a finished run's outputs come first."""
+    try:
+        run = EpisodeRun(**episode_recorder.arrays())
+        scores = EpisodeScorer(make_patient(volunteer)).score(run).as_dict()
+    except Exception as e:  # noqa: BLE001 - an optional metric must not lose the run
+        notes.append(f"view scores failed: {type(e).__name__}: {' '.join(str(e).split())}")
+        return None
+    return {k: (bool(v) if isinstance(v, (bool, np.bool_)) else v) for k, v in scores.items()}
+
+
 def _dump(scenario) -> str:
     return dump_scenario(scenario)
+
+
+def _views_line(v: dict | None) -> str:
+    if not v:
+        return "n/a"
+
+    def view(name: str) -> str:
+        if v[f"{name}_acquired"]:
+            return (f"acquired at {v[f'{name}_time_s']:.1f} s "
+                    f"(held {v[f'{name}_longest_hold_s']:.1f} s)")
+        return f"not acquired (longest hold {v[f'{name}_longest_hold_s']:.1f} s)"
+
+    return (f"long axis {view('long_axis')}; short axis {view('short_axis')}; "
+            f"coverage {v['coverage']:.0%}")
 
 
 def summary(result: ScanResult) -> str:
@@ -522,6 +553,7 @@ def summary(result: ScanResult) -> str:
         f"   policy {f('policy_fps', '{:.0f}')} FPS   MPC solve p99 "
         f"{f('mpc_solve_ms_p99', '{:.2f}')} ms",
         f"  (q, f) distance to the demonstrations: {dd_s}",
+        f"  examination: {_views_line(m.get('views'))}",
         f"  outputs: {result.out_dir}",
     ]
     lines += [f"  note: {n}" for n in result.notes]

@@ -4,7 +4,7 @@ At the image rate (just after the probe renders) it stores the frame time (s), t
 S (7: w, x, y, z, px, py, pz), the normal force the image was rendered with (N, the first entry
 of the station's ``ultrasound.contact``), the label map (224×224, ``drake_us.anatomy.Tissue``
 ids) and the supervisor's phase. A log of the run (a publish event; never read back by the
-simulation): the arrays go to ``drake_us.examination.scores.EpisodeRun``.
+simulation): the arrays go to ``drake_us.views.EpisodeRun``.
 
     probe_pose_S (7) ─────▶ ┌────────────────┐
     contact (3) ──────────▶ │ EpisodeRecorder │

@@ -1,4 +1,7 @@
-"""Ground-truth scores of an examination episode, and their aggregation over episodes.
+"""Ground-truth view scores of a scan or examination episode, and their aggregation.
+
+Used by ``drake_us.scan`` (``metrics.json`` of every scan) and the examination benchmark
+(``drake_us.examination``); it lives below both (layer 3: anatomy, ultrasound, geometry only).
 
 The scores read the simulator's truth (label maps, the anatomy, the true probe pose): they judge
 a run and are never an input to a learned policy. Units SI inside; degrees only in reports.
