@@ -10,7 +10,7 @@ import numpy as np
 from drake_us.cli import CliError
 from drake_us.cohort import CohortError, check_volunteer_id
 from drake_us.demos.dataset import DatasetError, DemoDataset
-from drake_us.demos.generate import GenerationConfig, generate_dataset
+from drake_us.demos.generate import START_PLACEMENTS, GenerationConfig, generate_dataset
 from drake_us.demos.importer import RecordingError, import_recording, parse_crop
 from drake_us.demos.plots import plot_demo
 
@@ -35,6 +35,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     gen.add_argument("--demos", type=int, default=5, help="demonstrations per volunteer")
     gen.add_argument("--duration", type=float, default=None,
                      help="fixed demonstration length in s (default: the protocol's 40-80 s)")
+    gen.add_argument("--placements", choices=START_PLACEMENTS, default="nominal",
+                     help="where each demonstration starts: nominal (vertical on the scan site, "
+                          "the paper's protocol; default) or random (a placement drawn like the "
+                          "examination benchmark's: yaw +-60 deg, tilt/rock +-12 deg, contact "
+                          "point within 20 mm)")
     gen.add_argument("--workers", type=int, default=None, help="processes (default: 2)")
     gen.add_argument("--force", action="store_true",
                      help="regenerate even if cached, replacing an existing data set at --out "
@@ -165,7 +170,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
     try:
         cfg = GenerationConfig(seed=args.seed, volunteers=parse_ids(args.volunteers),
-                               demos=args.demos, duration_s=args.duration)
+                               demos=args.demos, duration_s=args.duration,
+                               start_placements=args.placements)
     except ValueError as e:
         raise CliError(str(e)) from None
     if args.workers is not None and args.workers < 1:

@@ -20,9 +20,10 @@ from drake_us.cli import CliError
 from drake_us.demos.dataset import DatasetError, file_sha256
 from drake_us.skills import recipe
 from drake_us.skills.mae import MaeConfigError
-from drake_us.skills.model import MANIFEST
+from drake_us.skills.model import MANIFEST, ModelLoadError, SkillModel
 from drake_us.skills.pipeline import fit_skill_model, load_split_arrays
 from drake_us.skills.policy import PolicyError
+from drake_us.skills.targets import TARGETS, TargetError, check_target
 from drake_us.skills.training import TrainingError, distributed_context
 
 
@@ -69,6 +70,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="gain jitter amplitude while training (0: none)")
     g.add_argument("--mae-max-images", type=int, default=None,
                    help="train the MAE on at most this many evenly spaced frames (0 = all)")
+    g.add_argument("--encoder-from", type=Path, default=None, metavar="MODEL_DIR",
+                   help="reuse the encoder of this model directory (e.g. the shipped "
+                        "models/skills/default): no MAE training, the MAE options do not apply")
     g.add_argument("--checkpoint-dir", type=Path, default=None,
                    help="resumable checkpoints (default OUT/checkpoints, removed on success)")
     g.add_argument("--keep-checkpoints", action="store_true")
@@ -84,6 +88,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--reading", choices=("mass", "literal"), default="mass")
     g.add_argument("--condition-on-state", action="store_true",
                    help="the paper's (v_t, w_t) -> w_{t+1} variant")
+    g.add_argument("--target", choices=TARGETS, default="absolute",
+                   help="what the policy predicts: absolute (the paper's w: orientation and "
+                        "wrench now; default) or relative (the rotation over --horizon s in "
+                        "the probe frame and the wrench then; composed with the measured pose "
+                        "in the loop)")
+    g.add_argument("--horizon", type=float, default=None,
+                   help="look-ahead of a relative target (s; default 1.0)")
     g.add_argument("--bic-ks", type=_int_list, default=(4, 8, 12, 16, 20, 24),
                    help="K values for the BIC report, comma-separated ('' to skip)")
     g = p.add_argument_group("MC baseline")
@@ -135,6 +146,36 @@ def run(args: argparse.Namespace) -> int:
                             (args.m_sigma, "--m-sigma", 10.0)):
         if value is not None:  # None: the recipe's value
             check_range(value, flag, 0.0, hi, lo_open=True, error=CliError)
+    if args.target == "absolute" and args.horizon is not None:
+        raise CliError("--horizon applies to --target relative only")
+    horizon = (1.0 if args.horizon is None else args.horizon) \
+        if args.target == "relative" else None
+    try:
+        check_target(args.target, horizon)
+    except TargetError as e:
+        raise CliError(f"--horizon: {e}") from None
+    if args.target == "relative" and args.condition_on_state:
+        raise CliError("--target relative and --condition-on-state are exclusive")
+    encoder = None
+    if args.encoder_from is not None:
+        mae_flags = [f for f, v in (("--epochs", args.epochs), ("--batch-size", args.batch_size),
+                                    ("--lr", args.lr), ("--width", args.width),
+                                    ("--depth", args.depth), ("--heads", args.heads),
+                                    ("--decoder-width", args.decoder_width),
+                                    ("--decoder-depth", args.decoder_depth),
+                                    ("--feature", args.feature),
+                                    ("--aux-weight", args.aux_weight),
+                                    ("--train-mask", args.train_mask),
+                                    ("--augment", args.augment),
+                                    ("--mae-max-images", args.mae_max_images))
+                     if v is not None]
+        if mae_flags:
+            raise CliError(f"--encoder-from reuses a trained encoder; {', '.join(mae_flags)} "
+                           "do not apply")
+        try:
+            encoder = SkillModel.load(args.encoder_from).encoder
+        except ModelLoadError as e:
+            raise CliError(f"--encoder-from: {e}") from None
     if not args.data.is_file():
         raise CliError(f"--data {args.data}: no such file")
     if args.out.exists() and not args.out.is_dir():
@@ -179,6 +220,7 @@ def run(args: argparse.Namespace) -> int:
     meta = {"split": args.split, "dataset_file": args.data.name,
             "dataset_sha256": file_sha256(args.data) if rank == 0 else None,
             "train_demos": [list(k) for k in data.keys], "torch_version": torch.__version__,
+            "encoder_from": None if args.encoder_from is None else str(args.encoder_from),
             "command": " ".join(["drake-us", *sys.argv[1:]]) if sys.argv else "drake-us train"}
     try:
         model = fit_skill_model(
@@ -193,7 +235,8 @@ def run(args: argparse.Namespace) -> int:
             train_mc=not args.no_mc, mae_max_images=args.mae_max_images or None,
             bic_ks=args.bic_ks, gmm_max_nodes=args.gmm_max_nodes or None,
             checkpoint_dir=ck, resume=not args.no_resume, progress=progress,
-            device=args.device, metadata=meta)
+            device=args.device, metadata=meta, encoder=encoder, target=args.target,
+            horizon_s=horizon, rate_hz=data.rate_hz)
     except (TrainingError, PolicyError, ValueError) as e:
         raise CliError(str(e)) from None
     if model is None:  # a non-zero torchrun rank
@@ -202,8 +245,10 @@ def run(args: argparse.Namespace) -> int:
     if args.checkpoint_dir is None and not args.keep_checkpoints:
         shutil.rmtree(ck, ignore_errors=True)
     rep = model.metadata["training"]
-    summary = {"out": str(args.out), "frames": rep["n_frames"],
-               "mae_final_loss": rep["mae"]["loss_per_epoch"][-1],
+    summary = {"out": str(args.out), "frames": rep["n_frames"], "target": model.target,
+               "horizon_s": model.horizon_s,
+               "mae_final_loss": (rep["mae"]["loss_per_epoch"][-1]
+                                  if "loss_per_epoch" in rep["mae"] else None),
                "bic": rep["policy"]["bic"], "seconds_total": round(rep["seconds_total"], 1),
                "unstable_fraction_train": rep["policy"]["unstable_fraction_train"]}
     print(json.dumps(summary, indent=2))

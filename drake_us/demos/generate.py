@@ -22,10 +22,13 @@ from drake_us.anatomy import make_patient
 from drake_us.anatomy.tissues import KIDNEY_LABELS
 from drake_us.cohort import DEMOS_PER_VOLUNTEER, NUM_VOLUNTEERS, check_volunteer_id, volunteer
 from drake_us.demos.dataset import FORMAT, DatasetError, DatasetWriter, Demo, DemoDataset
+from drake_us.demos.placements import placement_pose_S, sample_placement_values
 from drake_us.demos.sonographer import SonographerConfig, SyntheticSonographer
 from drake_us.ultrasound import UltrasoundSimulator
 
 GENERATOR_VERSION = 1
+#: ``GenerationConfig.start_placements`` values.
+START_PLACEMENTS = ("nominal", "random")
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,11 @@ class GenerationConfig:
         demos: demonstrations per volunteer.
         duration_s: fixed length of every demonstration (s), or None for the protocol's 40-80 s.
         align_s: (min, max) alignment phase (s); None keeps the protocol's 3-5 s.
+        start_placements: where each demonstration starts: ``nominal`` (the paper's protocol:
+            vertical on the scan site; the benchmark) or ``random`` (a placement drawn like the
+            examination benchmark's, ``drake_us.demos.placements.sample_placement_values``:
+            yaw ±60°, tilt and rock ±12°, contact point within 20 mm; one per demonstration,
+            from ``demo_placement``), so the data hold the search from there.
     """
 
     seed: int = 0
@@ -45,8 +53,12 @@ class GenerationConfig:
     demos: int = DEMOS_PER_VOLUNTEER
     duration_s: float | None = None
     align_s: tuple[float, float] | None = None
+    start_placements: str = "nominal"
 
     def __post_init__(self) -> None:
+        if self.start_placements not in START_PLACEMENTS:
+            raise ValueError(f"GenerationConfig.start_placements {self.start_placements!r}: "
+                             f"choose from {', '.join(START_PLACEMENTS)}")
         for v in self.volunteers:
             check_volunteer_id(v, "GenerationConfig.volunteers")
         if len(set(self.volunteers)) != len(self.volunteers):
@@ -57,8 +69,21 @@ class GenerationConfig:
             raise ValueError(f"GenerationConfig.duration_s {self.duration_s} outside 1..600 s")
 
     def to_json(self) -> str:
+        d = asdict(self)
+        if d["start_placements"] == "nominal":  # the default keeps the stored key set
+            del d["start_placements"]
         return json.dumps({"generator_version": GENERATOR_VERSION, "code": code_fingerprint(),
-                           **asdict(self)}, sort_keys=True)
+                           **d}, sort_keys=True)
+
+
+def demo_placement(seed: int, volunteer_id: int, demo: int
+                   ) -> tuple[float, float, float, float, float]:
+    """(yaw, tilt, rock, offset_x, offset_s) (rad, m) of demonstration ``demo`` of a volunteer
+    under ``start_placements='random'``: case 1 of ``sample_placement_values`` drawn from the
+    stream ``SeedSequence([seed, volunteer, demo, 1])`` (independent of the demonstration's own
+    stream and of how many are generated)."""
+    s = int(np.random.SeedSequence([seed, volunteer_id, demo, 1]).generate_state(1)[0])
+    return sample_placement_values(s, 1)
 
 
 def code_fingerprint() -> str:
@@ -70,7 +95,7 @@ def code_fingerprint() -> str:
     root = Path(drake_us.__file__).parent
     files = sorted([*root.glob("anatomy/*.py"), *root.glob("ultrasound/*.py"),
                     root / "demos/sonographer.py", root / "demos/strategy.py",
-                    root / "demos/sensors.py",
+                    root / "demos/sensors.py", root / "demos/placements.py",
                     root / "demos/generate.py", root / "data/cohort.csv"])
     h = hashlib.sha256()
     for f in files:
@@ -92,9 +117,19 @@ def simulate_volunteer(volunteer_id: int, config: GenerationConfig) -> list[Demo
     if config.align_s is not None:
         sono_cfg = SonographerConfig(align_s=tuple(config.align_s))
     sono = SyntheticSonographer(sim, KIDNEY_LABELS, volunteer(volunteer_id).bmi, sono_cfg)
-    return [sono.demonstrate(volunteer_id, d, _demo_seed(config.seed, volunteer_id, d),
-                             duration_s=config.duration_s)
-            for d in range(1, config.demos + 1)]
+    demos = []
+    for d in range(1, config.demos + 1):
+        start = None
+        values = None
+        if config.start_placements == "random":
+            values = demo_placement(config.seed, volunteer_id, d)
+            start = placement_pose_S(*values, patient.torso_radius_m)
+        demo = sono.demonstrate(volunteer_id, d, _demo_seed(config.seed, volunteer_id, d),
+                                duration_s=config.duration_s, start_pose_S=start)
+        if values is not None:
+            demo.attrs["placement"] = np.asarray(values, dtype=np.float64)
+        demos.append(demo)
+    return demos
 
 
 def _worker(args: tuple[int, GenerationConfig]) -> list[Demo]:

@@ -27,16 +27,16 @@ start pose. The ground truth (pose in S, true wrench, view statistics, phase) go
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from drake_us.demos.dataset import Demo
 from drake_us.demos.sensors import FTSensorModel, ImuModel
 from drake_us.demos.strategy import (
-    Phase,
     initial_state,
     orientation,
+    orientation_angles,
     sample_habits,
     strategy_step,
     view_stats,
@@ -122,7 +122,16 @@ class SyntheticSonographer:
         self.cfg = config or SonographerConfig()
 
     def demonstrate(self, volunteer: int, demo: int, seed: int,
-                    duration_s: float | None = None) -> Demo:
+                    duration_s: float | None = None,
+                    start_pose_S: tuple[np.ndarray, np.ndarray] | None = None) -> Demo:
+        """One demonstration, seeded by ``seed``.
+
+        ``start_pose_S``: ``(q_SP (w, x, y, z), p_SP (m))``, where the probe starts (a
+        placement, ``drake_us.demos.placements``): it aligns there, and the examination starts
+        from its angles (``orientation_angles``, the search fanning about its tilt) and slides
+        about its contact point, as the closed-loop expert starts from the measured pose. None:
+        the protocol's vertical start on the scan site (with a 2° yaw jitter), the benchmark's.
+        """
         cfg = self.cfg
         rng = np.random.default_rng(seed)
         dt = 1.0 / cfg.rate_hz
@@ -131,10 +140,22 @@ class SyntheticSonographer:
         h = sample_habits(cfg, rng, self.bmi, duration_s)
         T = h.total_T
         yaw0 = rng.normal(0, np.radians(2.0))
+        fan0 = rock0 = 0.0
+        p0 = np.zeros(3)
+        if start_pose_S is not None:
+            q_start, p_start = (np.asarray(a, dtype=np.float64) for a in start_pose_S)
+            if q_start.shape != (4,) or p_start.shape != (3,) or not (
+                    np.all(np.isfinite(q_start)) and np.all(np.isfinite(p_start))):
+                raise ValueError(f"demonstrate: start_pose_S must be finite (q (4,), p (3,)), "
+                                 f"got shapes {q_start.shape}, {p_start.shape}")
+            yaw0, fan0, rock0 = orientation_angles(q_start / np.linalg.norm(q_start))
+            p0 = p_start
         force = 0.5
         xy = np.zeros(2)
         trem = np.zeros(3)
-        state = initial_state(h, yaw=yaw0, search_dir=1.0 if rng.random() < 0.5 else -1.0)
+        state = initial_state(h, yaw=yaw0, search_dir=1.0 if rng.random() < 0.5 else -1.0,
+                              fan=fan0, rock=rock0)
+        state = replace(state, fan_centre=fan0)
 
         images = np.empty((T, 224, 224), np.uint8)
         q_true = np.empty((T, 4))
@@ -157,11 +178,9 @@ class SyntheticSonographer:
             xy = np.clip(xy + rng.normal(0, cfg.slide_std_m_per_sqrt_s * np.sqrt(dt), 2),
                          -cfg.slide_limit_m, cfg.slide_limit_m)
             f_now = float(np.clip(force + rng.normal(0, h.f_tremor), 0.0, cfg.force_limit_n))
-            if phase == Phase.ALIGN:
-                q = orientation(yaw + trem[0], trem[1], trem[2])
-            else:
-                q = orientation(yaw + trem[0], fan + trem[1], rock + trem[2])
-            p = np.array([xy[0], xy[1], 0.0])
+            # (in ALIGN fan and rock are the start's: 0 from the vertical start)
+            q = orientation(yaw + trem[0], fan + trem[1], rock + trem[2])
+            p = p0 + np.array([xy[0], xy[1], 0.0])
 
             img, labels = self.sim.render(q, p, f_now)
             images[t] = img

@@ -36,14 +36,9 @@ from pydrake.math import RigidTransform
 
 from drake_us.anatomy import make_patient
 from drake_us.arm import IK_SEED, make_arm_plant, solve_start_pose
+from drake_us.demos.placements import PlacementRanges, placement_pose_S, sample_placement_values
 from drake_us.geometry import quat_to_matrix, to_drake_transform
-from drake_us.station.patient import (
-    PlacementRanges,
-    placement_pose_S,
-    placement_start_pose_S,
-    sample_placement_values,
-    start_pose_world,
-)
+from drake_us.station.patient import placement_start_pose_S, start_pose_world
 from drake_us.station.scenario import PlacementConfig
 from drake_us.station.station import FACE_SIZE_M
 

@@ -39,6 +39,7 @@ from drake_us.checks import MAX_REALTIME_RATE, MAX_SCAN_DURATION_S, check_range,
 from drake_us.cohort import CohortError, check_volunteer_id, volunteer
 from drake_us.control import Phase
 from drake_us.demos.dataset import DatasetError, DemoDataset
+from drake_us.demos.placements import sample_placement_values
 from drake_us.resources import default_model_dir
 from drake_us.scan.metrics import distribution_distance, scan_metrics
 from drake_us.scan.outputs import plot_tracking, write_metrics, write_timeseries
@@ -51,7 +52,6 @@ from drake_us.station import (
     load_scenario,
     seed_station_context,
 )
-from drake_us.station.patient import sample_placement_values
 from drake_us.station.visualization import make_meshcat, save_recording
 from drake_us.systems.controller import DIAGNOSTICS
 from drake_us.systems.episode_recorder import EpisodeRecorder

@@ -2,7 +2,9 @@
 
 A model directory holds (docs/skills.md has the full format):
 
-- ``config.json``: format name/version, MAE config, policy and MC settings;
+- ``config.json``: format name/version, MAE config, policy and MC settings, and the target kind
+  (``"target": {"kind": "absolute" | "relative", "horizon_s": null | H}``; a file without it
+  is ``absolute``, the paper's, as every model before the option);
 - ``encoder.pt``: the MAE state dict (tensors only) and the fixed inference patch indices,
   read with ``torch.load(weights_only=True)``;
 - ``policy.npz`` / ``mc.npz``: GMM and MC parameters, read with ``allow_pickle=False``;
@@ -35,6 +37,7 @@ from drake_us.skills.mae import MaeConfig, MaeConfigError, MaeEncoder, MaskedAut
 from drake_us.skills.mc import McBaseline
 from drake_us.skills.patches import PatchError
 from drake_us.skills.policy import GmmSkillPolicy, PolicyError, SkillPrediction
+from drake_us.skills.targets import TargetError, check_target
 
 FORMAT_NAME = "drake_us.skills"
 FORMAT_VERSION = 1
@@ -61,14 +64,23 @@ class SkillModel:
     """Encoder + policy (+ MC baseline) with the prediction step of the online stage.
 
     ``predict(images)`` is image in, ``w`` out (SI units; see :class:`SkillPrediction`).
+    ``target`` says what ``w`` is (``drake_us.skills.targets``): ``absolute`` (the paper: the
+    ``(q_SP, wrench)`` held now) or ``relative`` (``(q_SP(t)⁻¹ ⊗ q_SP(t + H), wrench(t + H))``,
+    ``H = horizon_s``; the caller composes the orientation with the measured one).
     """
 
     encoder: MaeEncoder
     policy: GmmSkillPolicy
     mc: McBaseline | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
+    target: str = "absolute"
+    horizon_s: float | None = None
 
     def __post_init__(self) -> None:
+        try:
+            self.target, self.horizon_s = check_target(self.target, self.horizon_s)
+        except TargetError as e:
+            raise ModelLoadError(f"SkillModel: {e}") from None
         if self.policy.v_dim_ != self.encoder.dim:
             raise ModelLoadError(f"policy expects {self.policy.v_dim_}-D features, encoder gives "
                                  f"{self.encoder.dim}")
@@ -110,7 +122,8 @@ class SkillModel:
                "mae": self.encoder.model.config.to_dict(),
                "policy": self.policy.settings(),
                "mc": None if self.mc is None else self.mc.settings(),
-               "feature_dim": self.encoder.dim}
+               "feature_dim": self.encoder.dim,
+               "target": {"kind": self.target, "horizon_s": self.horizon_s}}
         (d / "config.json").write_text(json.dumps(cfg, indent=2, sort_keys=True) + "\n")
         state = {k: v.detach().cpu().contiguous() for k, v in
                  self.encoder.model.state_dict().items()}
@@ -199,7 +212,16 @@ class SkillModel:
         if cfg.get("feature_dim") != encoder.dim:
             raise ModelLoadError(f"{d / 'config.json'}: feature_dim {cfg.get('feature_dim')} "
                                  f"does not match the encoder's {encoder.dim}")
-        return cls(encoder=encoder, policy=policy, mc=mc, metadata=meta)
+        tgt = cfg.get("target", {"kind": "absolute", "horizon_s": None})
+        if not isinstance(tgt, dict) or set(tgt) != {"kind", "horizon_s"}:
+            raise ModelLoadError(f"{d / 'config.json'}: 'target' must be an object with 'kind' "
+                                 f"and 'horizon_s', got {tgt!r}")
+        try:
+            kind, horizon = check_target(tgt["kind"], tgt["horizon_s"])
+        except TargetError as e:
+            raise ModelLoadError(f"{d / 'config.json'}: {e}") from None
+        return cls(encoder=encoder, policy=policy, mc=mc, metadata=meta, target=kind,
+                   horizon_s=horizon)
 
 
 def _json_default(o: Any) -> Any:

@@ -23,6 +23,7 @@ from drake_us.skills.mc import McBaseline
 from drake_us.skills.model import SkillModel
 from drake_us.skills.patches import select_fixed_indices
 from drake_us.skills.policy import GmmSkillPolicy, bic_scan, canonical_w, make_transitions
+from drake_us.skills.targets import TargetError, check_target, horizon_frames, relative_targets
 from drake_us.skills.training import MaeTrainConfig, TrainingError, distributed_context, train_mae
 
 
@@ -35,6 +36,8 @@ class TrainingData:
     w: NDArray[np.float64]
     episode: NDArray[np.int64]
     keys: list[tuple[int, int]]
+    #: frame rate (Hz): the median frame spacing within the demonstrations (10 Hz if unknown)
+    rate_hz: float = 10.0
 
 
 def load_split_arrays(path: str | Path, split: str, part: str = "train") -> TrainingData:
@@ -55,8 +58,11 @@ def load_split_arrays(path: str | Path, split: str, part: str = "train") -> Trai
         arr = ds.load_arrays(keys, images=True)
     w = np.concatenate([arr["quat"], arr["wrench"]], axis=1)
     episode = arr["volunteer"] * 1000 + arr["demo"]
+    same = episode[1:] == episode[:-1]
+    dt = np.diff(arr["time"])[same]
+    rate = float(1.0 / np.median(dt)) if dt.size and np.median(dt) > 0 else 10.0
     return TrainingData(images=arr["images"], w=w, episode=episode.astype(np.int64),
-                        keys=[tuple(k) for k in keys])
+                        keys=[tuple(k) for k in keys], rate_hz=rate)
 
 
 def evenly_spaced(n: int, at_most: int | None) -> NDArray[np.int64]:
@@ -75,8 +81,16 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
                     gmm_max_nodes: int | None = None,
                     checkpoint_dir: str | Path | None = None, resume: bool = True,
                     progress: bool = True, device: str = "cpu",
-                    metadata: dict[str, Any] | None = None) -> SkillModel | None:
+                    metadata: dict[str, Any] | None = None, encoder: MaeEncoder | None = None,
+                    target: str = "absolute", horizon_s: float | None = None,
+                    rate_hz: float = 10.0) -> SkillModel | None:
     """Train MAE, then the GMM policy and the MC baseline on the MAE's features.
+
+    ``encoder``: a trained ``MaeEncoder`` to reuse (e.g. a shipped model's): the MAE is not
+    trained, only the GMM and MC are fitted on its features. ``target``/``horizon_s``: what the
+    policy predicts (``drake_us.skills.targets``): ``absolute`` (the paper's w) or ``relative``
+    (rotation over ``horizon_s`` s in the probe frame + the wrench then; nodes are the frames
+    whose ``t + H`` lies in the same demonstration, ``H`` in frames at ``rate_hz``).
 
     ``mae_max_images`` trains the MAE on at most that many evenly spaced frames (neighbouring
     10 Hz frames are nearly identical); ``gmm_max_nodes`` likewise bounds the nodes the GMM and
@@ -96,43 +110,45 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     if w.shape != (n, 10):
         raise TrainingError(f"w must be [{n}, 10] to match the images, got {w.shape}")
     episode = np.zeros(n, np.int64) if episode is None else np.asarray(episode)
-    report: dict[str, Any] = {"n_frames": int(n)}
+    try:
+        target, horizon_s = check_target(target, horizon_s)
+    except TargetError as e:
+        raise TrainingError(str(e)) from None
+    if target == "relative" and policy_kwargs.get("condition_on_state"):
+        raise TrainingError("target 'relative' and condition_on_state are exclusive")
+    report: dict[str, Any] = {"n_frames": int(n), "target": target, "horizon_s": horizon_s}
 
     t0 = time.perf_counter()
-    sel = np.arange(n)
-    if mae_max_images is not None and n > mae_max_images:
-        sel = np.linspace(0, n - 1, mae_max_images).astype(np.int64)
-    # The inference patch set is chosen first: the auxiliary head trains on its feature.
-    fixed = select_fixed_indices(images, mae_config.num_kept, method=fixed_patches,
-                                 seed=mae_train.seed)
-    targets = None
-    if mae_config.aux_weight > 0:
-        wc = canonical_w(w)
-        sd = wc.std(0)
-        targets = ((wc - wc.mean(0)) / np.where(sd > 1e-9, sd, 1.0))[sel]
-    model, history = train_mae(images[sel], mae_config, mae_train, checkpoint_dir=checkpoint_dir,
-                               resume=resume, progress=progress, device=device,
-                               targets=targets, fixed_indices=fixed)
-    rank, _ = distributed_context(device)
-    if rank != 0:
-        return None
-    model = model.cpu()
-    report["mae"] = {"n_images": int(sel.size), "loss_per_epoch": history,
-                     "seconds": time.perf_counter() - t0, **mae_train.to_dict(),
-                     "config": mae_config.to_dict()}
 
     def say(msg: str) -> None:
         if progress:
             print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", file=sys.stderr, flush=True)
 
-    say(f"MAE done ({sel.size} images, final loss {history[-1]:.4f}); features of {n} frames")
+    if encoder is None:
+        encoder = _train_encoder(images, w, mae_config, mae_train, mae_max_images,
+                                 fixed_patches, checkpoint_dir, resume, progress, device, report)
+        if encoder is None:  # a non-zero torchrun rank
+            return None
+        say(f"MAE done ({report['mae']['n_images']} images, final loss "
+            f"{report['mae']['loss_per_epoch'][-1]:.4f}); features of {n} frames")
+    else:
+        report["mae"] = {"reused": True, "config": encoder.model.config.to_dict()}
+        say(f"reusing the given encoder; features of {n} frames")
 
     t1 = time.perf_counter()
-    encoder = MaeEncoder(model, fixed)
     V = encoder.features(images)
     report["features"] = {"seconds": time.perf_counter() - t1, "fixed_patches": fixed_patches,
                           "std_min": float(V.std(0).min()), "std_max": float(V.std(0).max())}
-
+    if target == "relative":
+        h = horizon_frames(horizon_s, rate_hz)
+        rows, w = relative_targets(w, episode, h)
+        if rows.size == 0:
+            raise TrainingError(f"target 'relative': no frame has t + {h} frames in its "
+                                "demonstration (demonstrations too short for the horizon)")
+        V, episode, n = V[rows], episode[rows], int(rows.size)
+        report["horizon_frames"] = h
+        report["n_nodes_relative"] = n
+        say(f"relative targets over {h} frames ({horizon_s} s): {n} nodes")
     t2 = time.perf_counter()
     policy = GmmSkillPolicy(**policy_kwargs)
     say(f"GMM: K={policy.n_components}, n_init={policy.n_init}, {n} nodes")
@@ -176,4 +192,34 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     say("done")
     meta = {"seed": mae_train.seed, "training": report}
     meta.update(metadata or {})
-    return SkillModel(encoder=encoder, policy=policy, mc=mc, metadata=meta)
+    return SkillModel(encoder=encoder, policy=policy, mc=mc, metadata=meta, target=target,
+                      horizon_s=horizon_s)
+
+
+def _train_encoder(images, w, mae_config, mae_train, mae_max_images, fixed_patches,
+                   checkpoint_dir, resume, progress, device, report) -> MaeEncoder | None:
+    """Train the MAE (the first stage of ``fit_skill_model``); None on a non-zero rank."""
+    t0 = time.perf_counter()
+    n = images.shape[0]
+    sel = np.arange(n)
+    if mae_max_images is not None and n > mae_max_images:
+        sel = np.linspace(0, n - 1, mae_max_images).astype(np.int64)
+    # The inference patch set is chosen first: the auxiliary head trains on its feature.
+    fixed = select_fixed_indices(images, mae_config.num_kept, method=fixed_patches,
+                                 seed=mae_train.seed)
+    targets = None
+    if mae_config.aux_weight > 0:
+        wc = canonical_w(w)
+        sd = wc.std(0)
+        targets = ((wc - wc.mean(0)) / np.where(sd > 1e-9, sd, 1.0))[sel]
+    model, history = train_mae(images[sel], mae_config, mae_train, checkpoint_dir=checkpoint_dir,
+                               resume=resume, progress=progress, device=device,
+                               targets=targets, fixed_indices=fixed)
+    rank, _ = distributed_context(device)
+    if rank != 0:
+        return None
+    model = model.cpu()
+    report["mae"] = {"n_images": int(sel.size), "loss_per_epoch": history,
+                     "seconds": time.perf_counter() - t0, **mae_train.to_dict(),
+                     "config": mae_config.to_dict()}
+    return MaeEncoder(model, fixed)

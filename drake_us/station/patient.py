@@ -36,8 +36,12 @@ from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_us.anatomy import make_patient
 from drake_us.cohort import Volunteer, volunteer
-from drake_us.demos.strategy import orientation
-from drake_us.geometry import quat_canonical, quat_from_axis_angle, quat_multiply, quat_to_matrix
+from drake_us.demos.placements import (  # noqa: F401 - re-exported: the station's placement API
+    PlacementRanges,
+    placement_pose_S,
+    sample_placement_values,
+)
+from drake_us.geometry import quat_to_matrix
 from drake_us.ultrasound import ProbeSpec, UltrasoundSimulator
 
 #: Mattress top height in the world (m): the arm is mounted on a stand beside the bed.
@@ -145,25 +149,6 @@ def default_renderer(patient) -> UltrasoundSimulator:
     return UltrasoundSimulator(patient, ProbeSpec())
 
 
-def placement_pose_S(yaw_rad: float, tilt_rad: float, rock_rad: float, offset_x_m: float,
-                     offset_s_m: float, torso_radius_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(q_SP, p_SP)`` of a placement (``PlacementConfig``'s fields): the face centre on the skin
-    cylinder of radius ``torso_radius_m`` at ``(offset_x, R sin φ, R − R cos φ)``, ``φ = s / R``,
-    oriented ``R_x(φ) · orientation(yaw, tilt, rock)`` (the skin-normal frame, then the
-    sonographer's z-x-y angles, ``drake_us.demos.strategy.orientation``). Canonical quaternion."""
-    R = float(torso_radius_m)
-    if not (math.isfinite(R) and R > 0):
-        raise ValueError(f"placement: torso radius must be positive, got {R}")
-    if abs(offset_s_m) >= 0.5 * math.pi * R:
-        raise ValueError(f"placement: arc offset {offset_s_m} m is beyond a quarter of the torso "
-                         f"(radius {R} m)")
-    phi = offset_s_m / R
-    p = np.array([offset_x_m, R * math.sin(phi), R - R * math.cos(phi)])
-    q_SN = quat_from_axis_angle([1.0, 0.0, 0.0], phi)
-    q = quat_multiply(q_SN, orientation(yaw_rad, tilt_rad, rock_rad))
-    return quat_canonical(q), p
-
-
 def placement_start_pose_S(placement, torso_radius_m: float,
                            face_size_m: tuple[float, float]) -> RigidTransform:
     """X_SP the station starts from: the placement's pose lifted along −z_P until no corner of the
@@ -180,39 +165,3 @@ def placement_start_pose_S(placement, torso_radius_m: float,
     along = float(R_SP[:, 2] @ n_S)   # cos of the beam's angle to the normal
     lift = max(0.0, float(depth.max())) / max(along, 1e-6)
     return RigidTransform(RotationMatrix(R_SP), p - lift * R_SP[:, 2])
-
-
-@dataclass(frozen=True)
-class PlacementRanges:
-    """Half-ranges of the sampled placement (rad, m)."""
-
-    max_yaw_rad: float = math.radians(60.0)
-    max_tilt_rad: float = math.radians(12.0)
-    max_rock_rad: float = math.radians(12.0)
-    max_offset_m: float = 0.020
-
-    def __post_init__(self) -> None:
-        for name in ("max_yaw_rad", "max_tilt_rad", "max_rock_rad", "max_offset_m"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"PlacementRanges: {name} must be finite and >= 0, got {v}")
-        if self.max_tilt_rad >= math.pi / 2 or self.max_rock_rad >= math.pi / 2:
-            raise ValueError("PlacementRanges: tilt and rock must stay below 90 degrees")
-
-
-def sample_placement_values(seed: int, index: int, attempt: int = 0,
-                            ranges: PlacementRanges | None = None
-                            ) -> tuple[float, float, float, float, float]:
-    """(yaw, tilt, rock, offset_x, offset_s) (rad, m) of candidate ``attempt`` of placement case
-    ``index``: case 0 is the nominal placement (zeros); otherwise yaw, tilt and rock uniform in
-    their ranges and the contact point uniform on the disc of skin of radius ``max_offset_m``.
-    Deterministic in ``(seed, index, attempt)``, each from its own ``SeedSequence``."""
-    if index == 0:
-        return 0.0, 0.0, 0.0, 0.0, 0.0
-    r = ranges or PlacementRanges()
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index), int(attempt)]))
-    yaw, tilt, rock = rng.uniform(-1.0, 1.0, 3) * [r.max_yaw_rad, r.max_tilt_rad, r.max_rock_rad]
-    radius = r.max_offset_m * math.sqrt(rng.random())  # uniform on the disc
-    angle = rng.uniform(0.0, 2.0 * math.pi)
-    return (float(yaw), float(tilt), float(rock), radius * math.cos(angle),
-            radius * math.sin(angle))

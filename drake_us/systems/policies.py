@@ -171,6 +171,9 @@ def AddMcScanController(builder: DiagramBuilder, station: System, model, *, scen
     """
     if getattr(model, "mc", None) is None:
         raise ValueError("AddMcScanController: the skill model has no MC baseline (mc.npz)")
+    if getattr(model, "target", "absolute") != "absolute":
+        raise ValueError(f"AddMcScanController: the MC baseline drives absolute targets; this "
+                         f"model's target is {model.target!r}")
     skill = skill or (scenario.skill if scenario is not None else SkillConfig())
     controller = controller or (scenario.controller if scenario is not None
                                 else ScanControllerConfig())

@@ -6,7 +6,8 @@ the station's port names (docs/station.md)::
     station ultrasound.image ─▶ MaeEncoderSystem ─▶ SkillPolicySystem ─▶ ScanController ─▶
         station iiwa.position, iiwa.feedforward_torque (and probe.commanded_pose_S, if present)
     station iiwa.position_measured, iiwa.velocity_estimated, ft.wrench_T, probe.pose_S
-        ─▶ ScanController (and SkillPolicySystem's w_measured for a state-conditioned model)
+        ─▶ ScanController (and SkillPolicySystem's w_measured for a state-conditioned model,
+           its probe_pose_S for a relative-target model: q_SP_target = q_SP_measured ⊗ q_rel)
 
 The station ports used (inputs of the station are connected here, outputs are read):
 
@@ -15,7 +16,8 @@ The station ports used (inputs of the station are connected here, outputs are re
 ``iiwa.position_measured`` (7)     → controller ``position_measured`` (rad)
 ``iiwa.velocity_estimated`` (7)    → controller ``velocity_estimated`` (rad/s)
 ``ft.wrench_T`` (6)                → controller ``wrench_T`` (N, N·m in T)
-``probe.pose_S`` (7, optional)     → controller ``probe_pose_S`` (wxyz + m)
+``probe.pose_S`` (7, optional)     → controller ``probe_pose_S`` (wxyz + m); required by a
+                                   relative-target model (→ policy ``probe_pose_S``)
 ``iiwa.position`` (7)              ← controller ``iiwa_position`` (rad)
 ``iiwa.feedforward_torque`` (7)    ← controller ``iiwa_feedforward_torque`` (N·m), if present
 ``probe.commanded_pose_S`` (7)     ← controller ``commanded_pose_S``, if present
@@ -230,7 +232,9 @@ def AddSkillScanController(
     period = station_image_period(station, skill.image_period_s)
     enc = builder.AddSystem(MaeEncoderSystem(model.encoder, period, skill.encoder_offset_s))
     enc.set_name(f"{prefix}mae_encoder")
-    pol = builder.AddSystem(SkillPolicySystem(model.policy, period, skill.policy_offset_s))
+    target = getattr(model, "target", "absolute")
+    pol = builder.AddSystem(SkillPolicySystem(model.policy, period, skill.policy_offset_s,
+                                              target=target))
     pol.set_name(f"{prefix}skill_policy")
     builder.Connect(station.GetOutputPort("ultrasound.image"), enc.GetInputPort("image"))
     image_age = _port(station, "ultrasound.age_s", "out")
@@ -240,6 +244,11 @@ def AddSkillScanController(
     builder.Connect(enc.GetOutputPort("image_stamp_s"), pol.GetInputPort("image_stamp_s"))
     measured_w = None
     pose = _port(station, "probe.pose_S", "out")
+    if pol.relative:
+        if pose is None:
+            raise ValueError("AddSkillScanController: a relative-target model needs the "
+                             "station's probe.pose_S output (the measured pose it composes with)")
+        builder.Connect(pose, pol.GetInputPort("probe_pose_S"))
     if pol.conditioned:
         if pose is None:
             raise ValueError("AddSkillScanController: a state-conditioned model needs the "

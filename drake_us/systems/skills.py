@@ -10,8 +10,9 @@ starts from "no image seen yet".
     image_age_s (1, optional) ─────────────▶ │ MaeEncoderSystem │ ──▶ image_stamp_s (1)
                                              └──────────────────┘
 
-``SkillPolicySystem`` — feature (and, for a state-conditioned model, the measured ``w``) in,
-the paper's prediction step out (GMR, m-sigma evaluation, adaptation)::
+``SkillPolicySystem`` — feature (and, for a state-conditioned model, the measured ``w``; for a
+relative-target model, the measured pose ``probe_pose_S``, composed with the predicted rotation)
+in, the paper's prediction step out (GMR, m-sigma evaluation, adaptation)::
 
     feature (40) ──────────▶ ┌───────────────────┐ ──▶ q_SP_target (4)   (w, x, y, z), canonical
     image_stamp_s (1) ─────▶ │ SkillPolicySystem │ ──▶ wrench_target (6) (fx fy fz tx ty tz) in T,
@@ -42,6 +43,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from pydrake.systems.sensors import ImageGrey8U
 
 from drake_us.geometry import quat_canonical
+from drake_us.skills.targets import TARGETS, compose_target
 
 IMAGE_SIZE = 224
 W_DIM = 10
@@ -115,7 +117,8 @@ class MaeEncoderSystem(LeafSystem):
 # Layout of SkillPolicySystem's state.
 _W = slice(0, W_DIM)
 _STABLE, _LOGLIK, _COMP, _STAMP, _VALID, _COUNT = range(W_DIM, W_DIM + 6)
-_POLICY_STATE = W_DIM + 6
+_PRED = slice(W_DIM + 6, 2 * W_DIM + 6)  # the model's own output (relative: q_rel + wrench)
+_POLICY_STATE = 2 * W_DIM + 6
 
 
 class SkillPolicySystem(LeafSystem):
@@ -127,21 +130,37 @@ class SkillPolicySystem(LeafSystem):
       period_s, offset_s: sample period and first sample (s); sample after the encoder
         (default offset 4 ms, the encoder's default is 2 ms).
       initial_w: the outputs before the first prediction (default: vertical, zero wrench).
+      target: what the policy predicts (``drake_us.skills.targets``; a model's ``.target``):
+        ``absolute`` (the paper's ``w``: the outputs) or ``relative`` (``(q_rel, wrench at
+        t + H)``): then the ``probe_pose_S`` input (7: w x y z px py pz, the measured pose) is
+        declared and must be connected, and each tick commands
+        ``q_SP_target = q_SP_measured ⊗ q_rel`` (normalised, canonical) with the predicted
+        wrench.
 
     For a ``condition_on_state`` policy the ``w_measured`` input (10: q_SP wxyz + wrench in T)
     must be connected: it is the ``w_t`` of ``ŵ_{t+1} = f(x_t, w_t)``.
 
-    State (discrete, 16): ``[w (10), stable, log_likelihood, component, image_stamp_s, valid,
-    count]``. A feature that is not finite yields no prediction (outputs unchanged, ``valid``
-    0), and a policy error is raised with the time in the message.
+    Outputs ``q_SP_target``/``wrench_target``/``w_target`` are the command (composed for a
+    relative policy); ``w_predicted`` (10) is the model's own output (equal to ``w_target`` for
+    an absolute policy).
+
+    State (discrete, 26): ``[w (10), stable, log_likelihood, component, image_stamp_s, valid,
+    count, w_predicted (10)]``. A feature (or, relative, a measured pose) that is not finite
+    yields no prediction (outputs unchanged, ``valid`` 0), and a policy error is raised with the
+    time in the message.
     """
 
     def __init__(self, policy, period_s: float = 0.1, offset_s: float = 0.004,
-                 initial_w=None) -> None:
+                 initial_w=None, target: str = "absolute") -> None:
         super().__init__()
         if not (period_s > 0 and offset_s >= 0):
             raise ValueError(f"SkillPolicySystem: period_s {period_s} must be > 0, offset_s "
                              f"{offset_s} >= 0")
+        if target not in TARGETS:
+            raise ValueError(f"SkillPolicySystem: target {target!r}: choose from "
+                             f"{', '.join(TARGETS)}")
+        self.target = target
+        self.relative = target == "relative"
         self._policy = policy
         self.dim = int(policy.v_dim_)
         self.conditioned = bool(getattr(policy, "condition_on_state", False))
@@ -149,11 +168,17 @@ class SkillPolicySystem(LeafSystem):
         self.step_times_s: list[float] = []
         w0 = np.array([1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0]) if initial_w is None else \
             np.asarray(initial_w, dtype=np.float64).reshape(W_DIM)
-        x0 = np.concatenate([w0, [0.0, np.nan, -1.0, np.nan, 0.0, 0.0]])
+        if self.relative and self.conditioned:
+            raise ValueError("SkillPolicySystem: a relative target and a state-conditioned "
+                             "policy are exclusive")
+        w_pred0 = np.array([1.0, 0, 0, 0, *w0[4:]]) if self.relative else w0
+        x0 = np.concatenate([w0, [0.0, np.nan, -1.0, np.nan, 0.0, 0.0], w_pred0])
         self._feature = self.DeclareVectorInputPort("feature", self.dim)
         self._stamp_in = self.DeclareVectorInputPort("image_stamp_s", 1)
         self._w_meas = (self.DeclareVectorInputPort("w_measured", W_DIM)
                         if self.conditioned else None)
+        self._pose = (self.DeclareVectorInputPort("probe_pose_S", 7)
+                      if self.relative else None)
         self._state = self.DeclareDiscreteState(x0)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, offset_s, self._update)
         deps = {self.xd_ticket()}
@@ -161,7 +186,8 @@ class SkillPolicySystem(LeafSystem):
                            ("stable", _STABLE, _STABLE + 1),
                            ("log_likelihood", _LOGLIK, _LOGLIK + 1),
                            ("component", _COMP, _COMP + 1), ("image_stamp_s", _STAMP, _STAMP + 1),
-                           ("valid", _VALID, _VALID + 1)):
+                           ("valid", _VALID, _VALID + 1),
+                           ("w_predicted", _PRED.start, _PRED.stop)):
             self.DeclareVectorOutputPort(
                 name, b - a, lambda c, o, a=a, b=b: self._out(c, o, a, b),
                 prerequisites_of_calc=deps,
@@ -179,13 +205,23 @@ class SkillPolicySystem(LeafSystem):
                 raise RuntimeError("SkillPolicySystem: the policy is state-conditioned; connect "
                                    "its w_measured input (q_SP + wrench_T, 10)")
             w_prev = np.asarray(self._w_meas.Eval(context), dtype=np.float64)[None]
+        q_meas = None
+        if self.relative:
+            if not self._pose.HasValue(context):
+                raise RuntimeError("SkillPolicySystem: the policy's target is relative; connect "
+                                   "its probe_pose_S input (the measured pose, 7)")
+            q_meas = np.asarray(self._pose.Eval(context)[:4], dtype=np.float64)
         ok = np.all(np.isfinite(v)) and np.isfinite(stamp) and (
-            w_prev is None or np.all(np.isfinite(w_prev)))
+            w_prev is None or np.all(np.isfinite(w_prev))) and (
+            q_meas is None or (np.all(np.isfinite(q_meas)) and np.linalg.norm(q_meas) > 1e-9))
         if not ok:
             x[_VALID] = 0.0
         else:
             pred = self._policy.predict(v[None], w_prev)
+            x[_PRED] = pred.w[0]
             x[_W] = pred.w[0]
+            if self.relative:
+                x[0:4] = compose_target(q_meas, pred.w[0, :4])
             x[_STABLE] = float(bool(pred.stable[0]))
             x[_LOGLIK] = float(pred.log_likelihood[0])
             x[_COMP] = float(pred.component[0])
