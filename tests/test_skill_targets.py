@@ -13,6 +13,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_us.demos.strategy import orientation
 from drake_us.geometry import quat_from_axis_angle, quat_geodesic_deg, quat_multiply
+from drake_us.resources import default_model_dir
 from drake_us.skills.mae import MaeConfig, MaeEncoder, MaskedAutoencoder
 from drake_us.skills.model import ModelLoadError, SkillModel
 from drake_us.skills.patches import select_fixed_indices
@@ -194,3 +195,39 @@ def test_model_directory_without_a_target_is_absolute_and_a_bad_one_is_refused(t
     rewrite(cfg)
     with pytest.raises(ModelLoadError, match="config.json.*horizon_s"):
         SkillModel.load(d)
+
+
+def test_composition_api_wires_a_relative_model_to_the_measured_pose():
+    """AddSkillScanController reads the model's target kind: a relative model's policy gets the
+    station's probe.pose_S; the MC wiring refuses a relative model."""
+    from dataclasses import replace
+
+    from pydrake.systems.framework import DiagramBuilder
+
+    from drake_us.station import MakeScanStation, load_scenario
+    from drake_us.systems.policies import AddMcScanController
+    from drake_us.systems.scan import AddSkillScanController
+
+    shipped = SkillModel.load(default_model_dir())
+    rng = np.random.default_rng(0)
+    V = rng.normal(size=(200, shipped.encoder.dim))
+    W = np.c_[np.ones(200), rng.normal(0, 0.05, (200, 3)), rng.normal(0, 1, (200, 6))]
+    rel = replace(shipped, policy=GmmSkillPolicy(n_components=2, n_init=1).fit(V, W), mc=None,
+                  target="relative", horizon_s=1.0)
+    scenario = load_scenario("ci")
+    builder = DiagramBuilder()
+    station = builder.AddSystem(MakeScanStation(scenario))
+    systems = AddSkillScanController(builder, station, rel, scenario=scenario)
+    assert systems.policy.relative
+    diagram = builder.Build()
+    ctx = diagram.CreateDefaultContext()
+    port = systems.policy.GetInputPort("probe_pose_S")
+    pctx = systems.policy.GetMyContextFromRoot(ctx)
+    assert port.HasValue(pctx)
+    np.testing.assert_allclose(port.Eval(pctx), station.GetOutputPort("probe.pose_S").Eval(
+        station.GetMyContextFromRoot(ctx)))
+    builder = DiagramBuilder()
+    station = builder.AddSystem(MakeScanStation(scenario))
+    with pytest.raises(ValueError, match="relative"):
+        AddMcScanController(builder, station, replace(shipped, target="relative",
+                                                      horizon_s=1.0), scenario=scenario)
