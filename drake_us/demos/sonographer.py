@@ -33,7 +33,8 @@ import numpy as np
 
 from drake_us.demos.dataset import Demo
 from drake_us.demos.sensors import FTSensorModel, ImuModel
-from drake_us.demos.strategy import (
+from drake_us.demos.strategy import (  # Phase: re-exported (the recorded truth["phase"])
+    Phase,  # noqa: F401
     initial_state,
     orientation,
     orientation_angles,
