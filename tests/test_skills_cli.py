@@ -66,3 +66,30 @@ def test_train_reports_user_errors(data_file, tmp_path, capsys):
     assert main(["train", "--data", str(data_file), "--split", "inter-patient",
                  "--out", str(tmp_path / "m"), *ARGS[:-1], "--width", "30"]) == 2
     assert "divisible" in capsys.readouterr().err
+
+
+def test_train_relative_target_on_a_reused_encoder(data_file, tmp_path, capsys):
+    """--encoder-from reuses a model's encoder (the same weights), --target relative --horizon
+    records the target kind; the MAE flags and a horizon on an absolute target are refused."""
+    first = tmp_path / "first"
+    assert main(["train", "--data", str(data_file), "--out", str(first), *ARGS]) == 0
+    capsys.readouterr()
+    out = tmp_path / "rel"
+    rc = main(["train", "--data", str(data_file), "--out", str(out), "--encoder-from",
+               str(first), "--target", "relative", "--horizon", "0.5", "--components", "2",
+               "--n-init", "1", "--bic-ks", "", "--no-mc", "--no-progress"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["target"] == "relative" and summary["horizon_s"] == 0.5
+    assert summary["frames"] == 2 * 4 * 24
+    model, base = SkillModel.load(out), SkillModel.load(first)
+    assert (model.target, model.horizon_s) == ("relative", 0.5)
+    assert model.metadata["training"]["n_nodes_relative"] == 2 * 4 * (24 - 5)
+    img = np.full((224, 224), 60, np.uint8)
+    np.testing.assert_allclose(model.features(img[None]), base.features(img[None]))
+    for extra, needle in ((["--encoder-from", str(first), "--epochs", "1"], "--epochs"),
+                          (["--horizon", "1.0"], "--target relative only"),
+                          (["--target", "relative", "--horizon", "0"], "horizon_s")):
+        rc = main(["train", "--data", str(data_file), "--out", str(tmp_path / "bad"), *extra])
+        assert rc == 2
+        assert needle in capsys.readouterr().err
