@@ -11,6 +11,7 @@ the ``ScanController``::
     controller_phase (1; optional) ───────────▶ │                        │ ──▶ w_target (10)
     image_age_s (1; optional) ────────────────▶ └────────────────────────┘ ──▶ stable, valid,
                                                   log_likelihood, component, image_stamp_s (1),
+                                                  w_predicted (10, = w_target),
                                                   expert_phase (1: demos.strategy.Phase)
 
 * ``controller_phase``: the supervisor's phase (``drake_us.control.Phase``). The expert aligns
@@ -140,7 +141,8 @@ class ExpertSonographerSystem(LeafSystem):
         self._const = {"stable": 1.0, "log_likelihood": np.nan, "component": -1.0}
         w = _W.start
         for name, a, b in (("q_SP_target", w, w + 4), ("wrench_target", w + 4, _W.stop),
-                           ("w_target", w, _W.stop), ("image_stamp_s", _STAMP, _STAMP + 1),
+                           ("w_target", w, _W.stop), ("w_predicted", w, _W.stop),
+                           ("image_stamp_s", _STAMP, _STAMP + 1),
                            ("valid", _VALID, _VALID + 1), ("expert_phase", 0, 1)):
             self.DeclareVectorOutputPort(name, b - a,
                                          lambda c, o, a=a, b=b: self._out(c, o, a, b),
