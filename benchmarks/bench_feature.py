@@ -41,18 +41,35 @@ from drake_us.skills.pipeline import load_split_arrays
 from drake_us.skills.policy import GmmSkillPolicy, canonical_w
 from drake_us.skills.training import train_mae
 
+# Each variant names every option it depends on, so a change of the recipe does not silently
+# change what a variant measures (the sizes come from the recipe).
+_PURE = {"aux_weight": 0.0, "augment": 0.0, "train_mask": "random"}
 VARIANTS: dict[str, dict] = {
-    "pure_mae": {"feature": "prenorm", "aux_weight": 0.0, "augment": 0.0},
-    "pure_mae_readout_decoder": {"feature": "decoder_embed", "aux_weight": 0.0,
-                                 "augment": 0.0},
-    "aux_readout": {},  # the recipe
-    "aux_prenorm": {"feature": "prenorm"},
-    "aux_postnorm": {"feature": "postnorm"},
-    "aux_fixed_mask": {"train_mask": "fixed"},
-    "aux_no_augment": {"augment": 0.0},
-    "aux_w128_d2": {"embed_dim": 128, "decoder_dim": 64},
-    "aux_w64_d4": {"depth": 4},
-    "aux_w784_d1": {"embed_dim": 784, "num_heads": 8, "depth": 1, "decoder_dim": 64},
+    "pure_mae": {**_PURE, "feature": "prenorm"},
+    "pure_postnorm": {**_PURE, "feature": "postnorm"},
+    "pure_mae_readout_decoder": {**_PURE, "feature": "decoder_embed"},
+    # the recipe before 2026-12-16: aux head (weight 1) on a learned read-out, gain jitter 0.1
+    "aux_readout": {"feature": "readout", "aux_weight": 1.0, "augment": 0.1,
+                    "train_mask": "random"},
+    "aux_prenorm": {"feature": "prenorm", "aux_weight": 1.0, "augment": 0.1,
+                    "train_mask": "random"},
+    "aux_postnorm": {"feature": "postnorm", "aux_weight": 1.0, "augment": 0.0,
+                     "train_mask": "random"},
+    "aux_postnorm_fixed": {"feature": "postnorm", "aux_weight": 1.0, "augment": 0.0,
+                           "train_mask": "fixed"},
+    "aux3_postnorm_fixed": {"feature": "postnorm", "aux_weight": 3.0, "augment": 0.0,
+                            "train_mask": "fixed"},
+    "aux10_postnorm_fixed": {"feature": "postnorm", "aux_weight": 10.0, "augment": 0.0,
+                             "train_mask": "fixed"},
+    "aux3_postnorm": {"feature": "postnorm", "aux_weight": 3.0, "augment": 0.0,
+                      "train_mask": "random"},
+    "aux_fixed_mask": {"feature": "readout", "aux_weight": 1.0, "augment": 0.1,
+                       "train_mask": "fixed"},
+    "aux_w128_d2": {"feature": "readout", "aux_weight": 1.0, "augment": 0.1,
+                    "embed_dim": 128, "decoder_dim": 64},
+    "aux_w64_d4": {"feature": "readout", "aux_weight": 1.0, "augment": 0.1, "depth": 4},
+    "aux_w784_d1": {"feature": "readout", "aux_weight": 1.0, "augment": 0.1,
+                    "embed_dim": 784, "num_heads": 8, "depth": 1, "decoder_dim": 64},
 }
 
 
@@ -105,6 +122,9 @@ def main() -> None:
                     "variant, e.g. aux_weight=3,train_mask=fixed")
     ap.add_argument("--batch-size", type=int, default=None)
     ap.add_argument("--lr", type=float, default=None)
+    ap.add_argument("--save-dir", default=None,
+                    help="write each trained variant's weights and fixed patches here "
+                         "(<variant>.pt, tensors only)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     extra = {}
@@ -175,19 +195,27 @@ def main() -> None:
                                 targets=targets[sel_mae], fixed_indices=fixed)
         train_s = time.perf_counter() - t1
         models[name] = model
+        if args.save_dir:
+            os.makedirs(args.save_dir, exist_ok=True)
+            torch.save({"model": model.state_dict(), "fixed": torch.from_numpy(fixed),
+                        "config": json.dumps(cfg.to_dict())},
+                       os.path.join(args.save_dir, f"{name}.pt"))
         enc = MaeEncoder(model, fixed)
         t2 = time.perf_counter()
         V, Vt = enc.features(imgs_nodes), enc.features(imgs_test)
         feat_s = time.perf_counter() - t2
         lat = _feature_time(enc, imgs_test)
         torch.set_num_threads(args.threads)
+        t3 = time.perf_counter()
+        scores = _score(V, W, Vt, Wt, args.n_init, 10)
         row = {**base, "variant": name, "config": cfg.to_dict(), "train": tc.to_dict(),
                "loss": hist,
                "train_s": train_s, "train_images_per_s": sel_mae.size * args.epochs / train_s,
                "features_per_s": (V.shape[0] + Vt.shape[0]) / feat_s,
                "feature_one_us": 1e6 * lat,
                "params": int(sum(p.numel() for p in model.parameters())),
-               **_score(V, W, Vt, Wt, args.n_init, 10), "load_average": os.getloadavg()}
+               **scores, "score_s": time.perf_counter() - t3, "threads": args.threads,
+               "load_average": os.getloadavg()}
         print(json.dumps(row), flush=True)
         out.append(row)
     if args.json:
