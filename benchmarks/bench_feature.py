@@ -63,6 +63,13 @@ VARIANTS: dict[str, dict] = {
                              "train_mask": "fixed"},
     "aux3_postnorm": {"feature": "postnorm", "aux_weight": 3.0, "augment": 0.0,
                       "train_mask": "random"},
+    # raw-pixel reconstruction targets (norm_pix_loss off): the per-patch mean intensity, which
+    # the normalised targets remove, has to be predicted for the masked patches
+    "pure_postnorm_rawpix": {**_PURE, "feature": "postnorm", "norm_pix_loss": False},
+    "aux_postnorm_rawpix": {"feature": "postnorm", "aux_weight": 1.0, "augment": 0.0,
+                            "train_mask": "random", "norm_pix_loss": False},
+    "aux_postnorm_fixed_rawpix": {"feature": "postnorm", "aux_weight": 1.0, "augment": 0.0,
+                                  "train_mask": "fixed", "norm_pix_loss": False},
     "aux_fixed_mask": {"feature": "readout", "aux_weight": 1.0, "augment": 0.1,
                        "train_mask": "fixed"},
     "aux_w128_d2": {"feature": "readout", "aux_weight": 1.0, "augment": 0.1,
@@ -122,6 +129,11 @@ def main() -> None:
                     "variant, e.g. aux_weight=3,train_mask=fixed")
     ap.add_argument("--batch-size", type=int, default=None)
     ap.add_argument("--lr", type=float, default=None)
+    ap.add_argument("--gmm-references", action="store_true",
+                    help="also fit the GMM on two 40-D features that need no training: the 40 "
+                         "fixed patches' mean intensities and the first 40 principal "
+                         "components of the 32x32 pixels (is the GMM or the feature the "
+                         "bottleneck?)")
     ap.add_argument("--save-dir", default=None,
                     help="write each trained variant's weights and fixed patches here "
                          "(<variant>.pt, tensors only)")
@@ -154,6 +166,20 @@ def main() -> None:
                np.concatenate([downsample32(tr.images[s:s + 4096])
                                for s in range(0, n, 4096)]), wc, downsample32(imgs_test), 10),
                Wt)}
+    if args.gmm_references:
+        def patch_means(images: np.ndarray) -> np.ndarray:
+            b = images.shape[0]
+            p = images.reshape(b, 8, 28, 8, 28).mean(axis=(2, 4)).reshape(b, 64)
+            return p[:, fixed].astype(np.float64)
+
+        Pn = downsample32(imgs_nodes).astype(np.float64)
+        Pt = downsample32(imgs_test).astype(np.float64)
+        mu = Pn.mean(0)
+        _, _, vt = np.linalg.svd(Pn - mu, full_matrices=False)
+        for key, (Fv, Ft) in {"patch_means": (patch_means(imgs_nodes), patch_means(imgs_test)),
+                              "pixels_pca40": ((Pn - mu) @ vt[:40].T, (Pt - mu) @ vt[:40].T)
+                              }.items():
+            ref[f"gmm_on_{key}"] = _score(Fv, W, Ft, Wt, args.n_init, 10)
     print(json.dumps({**base, "references": ref}), flush=True)
     out = [{**base, "references": ref}]
     models: dict[str, MaskedAutoencoder] = {}
