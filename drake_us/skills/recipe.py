@@ -12,15 +12,17 @@ from __future__ import annotations
 from drake_us.skills.mae import MaeConfig
 from drake_us.skills.training import MaeTrainConfig
 
-# The pure (self-supervised) MAE, its 40-D feature the channel sum after the final LayerNorm:
-# the norm's learned scale makes that sum a learned linear read-out. Measured best of the
-# ablations this recipe was chosen from (docs/skills.md); the auxiliary w head
-# (aux_weight > 0, feature="readout") is available but measured worse at the same budget.
+# The MAE with the auxiliary w head (weight 1; training-only, on the feature of the fixed
+# inference patch set, which is also the training mask: one encoder pass), its 40-D feature the
+# channel sum after the final LayerNorm (the norm's learned scale makes that sum a learned
+# linear read-out), 6 epochs on 16,000 frames (1500 steps). Measured against the earlier
+# recipe (pure MAE, random masks, 4 epochs on 4000 frames) on the benchmark's intra-patient
+# task: GMM 3 sigma 11.04 deg / 1.81 N against 12.60 deg / 1.81 N (docs/skills.md, ablations).
 MAE_RECIPE = MaeConfig(embed_dim=64, depth=2, num_heads=4, decoder_dim=64, decoder_depth=1,
-                       decoder_heads=4, feature="postnorm", aux_weight=0.0, train_mask="random",
+                       decoder_heads=4, feature="postnorm", aux_weight=1.0, train_mask="fixed",
                        augment=0.0)
-MAE_TRAIN_RECIPE = MaeTrainConfig(epochs=4, batch_size=64, lr=1e-3)
-MAE_MAX_IMAGES: int | None = 4000  # evenly spaced training frames the MAE sees (None: all)
+MAE_TRAIN_RECIPE = MaeTrainConfig(epochs=6, batch_size=64, lr=1e-3)
+MAE_MAX_IMAGES: int | None = 16000  # evenly spaced training frames the MAE sees (None: all)
 GMM_N_INIT = 1  # EM starts of the GMM (K = 16 full covariances)
 GMM_MAX_NODES: int | None = 20000  # evenly spaced nodes the GMMs and the MC are fitted on
 MC_EPOCHS = 8
