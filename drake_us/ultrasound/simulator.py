@@ -33,8 +33,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from drake_us.anatomy import Patient, Tissue, property_table
+from drake_us.ultrasound import kernel as _kernel
 from drake_us.ultrasound.probe import ProbeSpec
-from drake_us.ultrasound.speckle import _tile_c128, tile_index_stacked
+from drake_us.ultrasound.speckle import (
+    _OFFSET_CELLS,
+    CELL_M,
+    _seed_hash,
+    _tile_c128,
+    scatterer_tile,
+    tile_index_stacked,
+)
 
 #: Amplitude shown at 0 dB (full white) after gain.
 DISPLAY_REF = 6.0
@@ -169,10 +177,17 @@ class UltrasoundSimulator:
     the simulator applies ``patient.indentation_m(force_N)`` itself. Deterministic: the same inputs
     give the same image; speckle is attached to the tissue. ``threads`` (default: up to 2, the
     CPU count) is how many worker threads a batch is split over; results do not depend on it.
+
+    ``kernel``: ``"compiled"`` renders with the fused numba kernels (``drake_us.ultrasound.kernel``,
+    several times faster), ``"numpy"`` with the numpy/OpenCV reference path, ``"auto"`` (default)
+    the compiled one when numba is importable, else numpy (``kernel_note`` says why). The two
+    agree to the last bits of the transcendental functions (tests/test_ultrasound_kernel.py). The
+    compiled kernels are loaded (or, the first time on a machine, compiled) and run once here, so
+    no first render pays for it.
     """
 
     def __init__(self, patient: Patient, probe: ProbeSpec | None = None,
-                 threads: int | None = None) -> None:
+                 threads: int | None = None, kernel: str = "auto") -> None:
         if not isinstance(patient, Patient):
             raise UltrasoundError(f"UltrasoundSimulator: patient must be a Patient, got "
                                   f"{type(patient).__name__}")
@@ -185,6 +200,17 @@ class UltrasoundSimulator:
                                   f"{threads!r}")
         #: Worker threads ``render_batch`` splits a batch over (1 = no threads).
         self.threads = threads
+        if kernel not in ("auto", "compiled", "numpy"):
+            raise UltrasoundError(f"UltrasoundSimulator: kernel must be 'auto', 'compiled' or "
+                                  f"'numpy', got {kernel!r}")
+        if kernel == "compiled" and not _kernel.AVAILABLE:
+            raise UltrasoundError(f"UltrasoundSimulator: kernel='compiled' needs numba: "
+                                  f"{_kernel.REASON}")
+        self._compiled = kernel != "numpy" and _kernel.AVAILABLE
+        #: The path in use, ``"compiled"`` or ``"numpy"``.
+        self.kernel = "compiled" if self._compiled else "numpy"
+        #: Why the numpy path was chosen under ``kernel="auto"`` ("" otherwise).
+        self.kernel_note = _kernel.REASON if kernel == "auto" and not self._compiled else ""
         self._pool: ThreadPoolExecutor | None = None
         self._local = threading.local()  # per-thread frame buffers
         _tile_c128()  # build the shared scatterer tile now, not concurrently in worker threads
@@ -325,6 +351,20 @@ class UltrasoundSimulator:
                     r.depth_m, 1.0 / r.half_depth_m] for r in patient.ribs]
             (self._rib_x0, self._rib_tan, self._rib_cx, self._rib_d, self._rib_cd) = (
                 np.array(c, dtype=np.float32)[:, None] for c in zip(*col))
+        if self._compiled:
+            self._init_compiled()
+
+    def _init_compiled(self) -> None:
+        """Constants of the compiled path, and one frame rendered to load the kernels."""
+        self._tile4 = scatterer_tile()
+        self._seed_h = int(_seed_hash(self.patient.seed))
+        self._inv_cell = np.float32(1.0 / CELL_M)
+        self._inv_rdtheta = np.ascontiguousarray(self._inv_rdtheta_flat[:self._S])
+        self._ell_tissue = np.array([t for _, t in self._paint], dtype=np.uint8)
+        if self.patient.ribs:
+            self._rib_cols = tuple(np.ascontiguousarray(a[:, 0]) for a in (
+                self._rib_x0, self._rib_tan, self._rib_cx, self._rib_d, self._rib_cd))
+        self.simulate(np.array([[1.0, 0.0, 0.0, 0.0]]), np.zeros((1, 3)), np.array([8.0]))
 
     # ------------------------------------------------------------------ public API
 
@@ -378,21 +418,30 @@ class UltrasoundSimulator:
         c_db = float(20.0 / np.log(10.0) * k255)  # natural log -> dB -> gray level
         beta = float(dr * k255)
         floor = float(10.0 ** (-pr.dynamic_range_db / 20.0))
+        floor32, alpha32, beta32 = np.float32(floor), np.float32(c_db), np.float32(beta)
+        shown_gain = shown_gain.astype(np.float32)
 
         def frames(n0: int, n1: int) -> None:
             ws = self._buffers()
             for n in range(n0, n1):
                 p, d, labels, K = self._frame_labels(R_SP[n], origin[n], u_line[n], ws)
-                env = self._frame_envelope(p, labels, coupling[n], d, K, ws)
+                if self._compiled:
+                    psf = self._frame_psf_compiled(p, labels, coupling[n], d, K, ws)
+                    _kernel.frame_display(psf, self._noise_iq, shown_gain, floor32, alpha32,
+                                          beta32, ws.env, ws.gray)
+                    env, gray = ws.env, ws.gray
+                else:
+                    env = self._frame_envelope(p, labels, coupling[n], d, K, ws)
                 if keep_polar:
                     env_all[n] = env
                     lab_all[n] = labels
-                # Clamp at the display floor so the affine map to gray levels is >= 0, then a
-                # saturating conversion to uint8.
-                ln = np.multiply(env, shown_gain, out=ws.tmp)
-                cv2.max(ln, floor, dst=ln)
-                cv2.log(ln, dst=ln)
-                gray = cv2.convertScaleAbs(ln, dst=ws.gray, alpha=c_db, beta=beta)
+                if not self._compiled:
+                    # Clamp at the display floor so the affine map to gray levels is >= 0, then
+                    # a saturating conversion to uint8.
+                    ln = np.multiply(env, shown_gain, out=ws.tmp)
+                    cv2.max(ln, floor, dst=ln)
+                    cv2.log(ln, dst=ln)
+                    gray = cv2.convertScaleAbs(ln, dst=ws.gray, alpha=c_db, beta=beta)
                 cv2.remap(gray, self._map1, self._map2, cv2.INTER_LINEAR, dst=images[n],
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                 off = coupling[n] < 0.5
@@ -452,6 +501,8 @@ class UltrasoundSimulator:
         """Undeformed sample positions ``p [3, L, S]`` (x, y, z stacked, m), their depth below
         the skin ``[L, S]``, the labels, and the number K of leading samples per line that can
         lie in the wall. Returns ``(p, d, labels, K)``, views of ``ws``."""
+        if self._compiled:
+            return self._frame_labels_compiled(R, o, u, ws)
         pat = self.patient
         # p[i] = gx R[i, 0] + gz R[i, 2] + o[i] for the three S axes at once (float32).
         p = np.multiply(self._gx[None], R[:, 0, None, None], out=ws.p)
@@ -487,6 +538,38 @@ class UltrasoundSimulator:
         if pat.ribs and K:
             self._frame_ribs(p, d, labels, K)
         return p, d, labels, K
+
+    def _frame_labels_compiled(self, R: NDArray[np.float32], o: NDArray[np.float32],
+                               u: NDArray[np.float64], ws: _FrameBuffers
+                               ) -> tuple[NDArray, NDArray, NDArray[np.uint8], int]:
+        """``_frame_labels`` with the compiled kernels (same results)."""
+        reach = self._wall + np.float32(max(float(np.max(u)), 0.0) + 1e-4)
+        K = _kernel.frame_geometry(self._gx, self._gz, R, o, u, self._Rt, reach, self._bdry,
+                                   self._phi_b, self._seg_phi, self._seg_slope, self._seg_b,
+                                   self._lut_scale, self._lut_offset, self._fine_lut, ws.p,
+                                   ws.w, ws.rho, ws.d, ws.labels)
+        ws.gas_rows = self._paint_all(R, o, ws.labels)
+        if self.patient.ribs and K:
+            _kernel.ribs(ws.p, ws.d, ws.labels, K, self._rib_lo, self._rib_hi, self._Rt,
+                         *self._rib_cols, np.uint8(Tissue.RIB))
+        return ws.p, ws.d, ws.labels, K
+
+    def _frame_psf_compiled(self, p: NDArray, labels: NDArray[np.uint8],
+                            coupling: NDArray[np.float32], d: NDArray, K: int,
+                            ws: _FrameBuffers) -> NDArray[np.float32]:
+        """The echo model with the compiled kernel, through the PSF: ``[L, S, 2]`` (a view of
+        ``ws``), before noise and envelope."""
+        rows = (0, self._L) if self._gas_layer else ws.gas_rows
+        lo, hi = rows if rows is not None else (0, 0)
+        _kernel.frame_echo(p, d, labels, K, coupling, self._lut_Z, self._lut_sig,
+                           self._lut_log_amp, self._lut_loss, self._lut_layer_sig, self._inv_dz,
+                           self._inv_rdtheta, self._tile4, self._inv_cell, _OFFSET_CELLS,
+                           self._seed_h, self._layer_tex, np.float32(1.0 / LAYER_TEX_DZ_M),
+                           np.float32(1.0 / LAYER_TEX_DX_M), self._ring, lo, hi,
+                           np.uint8(Tissue.BOWEL_GAS), float(self._ds),
+                           np.float32(REVERB_AMPLITUDE), REVERB_LENGTH_M, ws.iq)
+        return cv2.sepFilter2D(ws.iq, cv2.CV_32F, self._k_ax, self._k_lat, dst=ws.psf,
+                               borderType=cv2.BORDER_REFLECT_101)
 
     def _invert_wall(self, p: NDArray, w: NDArray, rho: NDArray, d: NDArray,
                      u: NDArray[np.float64], K: int, ws: _FrameBuffers) -> None:
@@ -540,17 +623,15 @@ class UltrasoundSimulator:
         sc *= w[:, :K]
         np.subtract(Rt, sc, out=p[2, :, :K])
 
-    def _paint_all(self, R: NDArray, o: NDArray, labels: NDArray[np.uint8]
-                   ) -> tuple[int, int] | None:
-        """Paints every organ ellipsoid (in order) into ``labels`` for probe pose ``(R, o)``.
+    def _paint_intervals(self, R: NDArray, o: NDArray
+                         ) -> tuple[NDArray, NDArray, NDArray, NDArray] | None:
+        """Sample intervals of the organ ellipsoids on the scan lines for probe pose ``(R, o)``.
 
         Organs lie below the wall, where deformed and undeformed positions coincide, so each scan
         line ``p(t) = o + R (e_j + t d_j)`` meets ellipsoid ``|(p - c) M| <= 1`` on an interval of
-        ``t`` given by a quadratic: all ellipsoids x lines are solved at once. Ellipsoid ``e``
-        toggles bit ``e`` of a per-sample word at the ends of its intervals; a running XOR along
-        each line gives the set of ellipsoids covering a sample and its highest bit (read from
-        the word's float exponent) the last one painted, whose tissue wins. Returns the range
-        of lines a gas pocket meets (None if none).
+        ``t`` given by a quadratic: all ellipsoids x lines are solved at once. Returns
+        ``(ellipsoid, line, first sample, end sample)`` arrays ordered by ellipsoid (the painting
+        order), or None when no line meets an organ.
         """
         if not self._paint:
             return None
@@ -593,6 +674,26 @@ class UltrasoundSimulator:
         k0 = k0[e_idx, l_idx].astype(np.intp)
         k1 = k1[e_idx, l_idx].astype(np.intp)
         k1 += 1
+        return e_idx, l_idx, k0, k1
+
+    def _paint_all(self, R: NDArray, o: NDArray, labels: NDArray[np.uint8]
+                   ) -> tuple[int, int] | None:
+        """Paints every organ ellipsoid (in order) into ``labels`` for probe pose ``(R, o)``.
+
+        Each scan line meets each ellipsoid on an interval (``_paint_intervals``). Ellipsoid ``e``
+        toggles bit ``e`` of a per-sample word at the ends of its intervals; a running XOR along
+        each line gives the set of ellipsoids covering a sample and its highest bit (read from
+        the word's float exponent) the last one painted, whose tissue wins. Returns the range
+        of lines a gas pocket meets (None if none).
+        """
+        iv = self._paint_intervals(R, o)
+        if iv is None:
+            return None
+        e_idx, l_idx, k0, k1 = iv
+        if self._compiled:
+            _kernel.paint(labels, l_idx, k0, k1, self._ell_tissue[e_idx])
+            gas_lines = l_idx[self._ell_gas[e_idx]]
+            return (int(gas_lines.min()), int(gas_lines.max()) + 1) if gas_lines.size else None
         la, lb = int(l_idx.min()), int(l_idx.max()) + 1
         sa, sb = int(k0.min()), int(k1.max())
         W = sb - sa + 1
