@@ -164,6 +164,7 @@ class _FrameBuffers:
         self.iq, self.psf = f32(L, S, 2), f32(L, S, 2)
         self.labels = np.empty((L, S), dtype=np.uint8)
         self.gray = np.empty((L, S), dtype=np.uint8)
+        self.gray_pad = np.zeros((L + 1, S + 1), dtype=np.uint8)  # zero border (compiled path)
         self.mask = np.empty((L, S), dtype=bool)
         self.boundary_ge = np.empty((n_boundaries, L, S), dtype=bool)  # wall-segment search
         self.gas_rows: tuple[int, int] | None = None  # lines a gas pocket meets
@@ -282,6 +283,8 @@ class UltrasoundSimulator:
         ring = RING_AMPLITUDE * np.exp(-t / RING_LENGTH_M) * (0.7 + 0.3 * np.cos(
             2 * np.pi * t / (1540.0 / pr.centre_frequency_hz)))
         self._ring = ring[t < 5 * RING_LENGTH_M].astype(np.float32)
+        self._ring_full = np.zeros(self._S, dtype=np.float32)  # zero-padded (compiled path)
+        self._ring_full[:self._ring.size] = self._ring
         log_amp = np.log(np.maximum(self._amp, 1e-30)) - self._sig.astype(np.float64) ** 2
         # Floor at e^-30: echo-free tissue stays far below the noise without reaching float32
         # denormals (whose handling differs between threads and made results differ by an ulp).
@@ -364,6 +367,28 @@ class UltrasoundSimulator:
         if self.patient.ribs:
             self._rib_cols = tuple(np.ascontiguousarray(a[:, 0]) for a in (
                 self._rib_x0, self._rib_tan, self._rib_cx, self._rib_d, self._rib_cd))
+        # Scan conversion as cv2.remap computes it. Bilinear: the fixed-point maps hold the
+        # integer sample/line and the 1/32 fractions (table index fy * 32 + fx); OpenCV's weights
+        # are (32 - f) or f per axis, times 32 (15 bits in all), and a neighbour outside the grid
+        # reads the black border. Nearest: the sample remap picks, found by remapping an image
+        # of sample indices.
+        L, S = self._L, self._S
+        xy = self._map1.reshape(-1, 2).astype(np.int64)
+        fx = (self._map2.reshape(-1) & 31).astype(np.int32)
+        fy = (self._map2.reshape(-1) >> 5).astype(np.int32)
+        src = np.arange(L * S, dtype=np.float32).reshape(L, S)
+        nn = cv2.remap(src, self._map_x, self._map_y, cv2.INTER_NEAREST,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0).reshape(-1)
+        pix = np.flatnonzero(self._mask.reshape(-1))
+        if np.any(nn[pix] < 0) or np.any(xy[pix] < 0):
+            raise UltrasoundError("UltrasoundSimulator: scan conversion maps leave the grid")
+        self._scr_pix = pix.astype(np.int64)
+        self._scr_nn = nn[pix].astype(np.int64)
+        self._scr_base = (xy[pix, 1] * (S + 1) + xy[pix, 0]).astype(np.int64)
+        fx, fy = fx[pix], fy[pix]
+        self._scr_w = np.ascontiguousarray(np.stack([(32 - fx) * (32 - fy), fx * (32 - fy),
+                                                     (32 - fx) * fy, fx * fy]) * 32,
+                                           dtype=np.int32)
         self.simulate(np.array([[1.0, 0.0, 0.0, 0.0]]), np.zeros((1, 3)), np.array([8.0]))
 
     # ------------------------------------------------------------------ public API
@@ -428,20 +453,24 @@ class UltrasoundSimulator:
                 if self._compiled:
                     psf = self._frame_psf_compiled(p, labels, coupling[n], d, K, ws)
                     _kernel.frame_display(psf, self._noise_iq, shown_gain, floor32, alpha32,
-                                          beta32, ws.env, ws.gray)
-                    env, gray = ws.env, ws.gray
-                else:
-                    env = self._frame_envelope(p, labels, coupling[n], d, K, ws)
+                                          beta32, ws.env, ws.gray_pad)
+                    if keep_polar:
+                        env_all[n] = ws.env
+                        lab_all[n] = labels
+                    _kernel.frame_screen(ws.gray_pad, labels, coupling[n], self._scr_pix,
+                                         self._scr_base, self._scr_w, self._scr_nn, images[n],
+                                         out_labels[n])
+                    continue
+                env = self._frame_envelope(p, labels, coupling[n], d, K, ws)
                 if keep_polar:
                     env_all[n] = env
                     lab_all[n] = labels
-                if not self._compiled:
-                    # Clamp at the display floor so the affine map to gray levels is >= 0, then
-                    # a saturating conversion to uint8.
-                    ln = np.multiply(env, shown_gain, out=ws.tmp)
-                    cv2.max(ln, floor, dst=ln)
-                    cv2.log(ln, dst=ln)
-                    gray = cv2.convertScaleAbs(ln, dst=ws.gray, alpha=c_db, beta=beta)
+                # Clamp at the display floor so the affine map to gray levels is >= 0, then a
+                # saturating conversion to uint8.
+                ln = np.multiply(env, shown_gain, out=ws.tmp)
+                cv2.max(ln, floor, dst=ln)
+                cv2.log(ln, dst=ln)
+                gray = cv2.convertScaleAbs(ln, dst=ws.gray, alpha=c_db, beta=beta)
                 cv2.remap(gray, self._map1, self._map2, cv2.INTER_LINEAR, dst=images[n],
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                 off = coupling[n] < 0.5
@@ -565,7 +594,7 @@ class UltrasoundSimulator:
                            self._lut_log_amp, self._lut_loss, self._lut_layer_sig, self._inv_dz,
                            self._inv_rdtheta, self._tile4, self._inv_cell, _OFFSET_CELLS,
                            self._seed_h, self._layer_tex, np.float32(1.0 / LAYER_TEX_DZ_M),
-                           np.float32(1.0 / LAYER_TEX_DX_M), self._ring, lo, hi,
+                           np.float32(1.0 / LAYER_TEX_DX_M), self._ring_full, lo, hi,
                            np.uint8(Tissue.BOWEL_GAS), float(self._ds),
                            np.float32(REVERB_AMPLITUDE), REVERB_LENGTH_M, ws.iq)
         return cv2.sepFilter2D(ws.iq, cv2.CV_32F, self._k_ax, self._k_lat, dst=ws.psf,
@@ -686,14 +715,17 @@ class UltrasoundSimulator:
         the word's float exponent) the last one painted, whose tissue wins. Returns the range
         of lines a gas pocket meets (None if none).
         """
+        if self._compiled:
+            if not self._paint:
+                return None
+            lo, hi = _kernel.paint_organs(labels, R, o, self._ell_M, self._ell_cM,
+                                          self._basis_abc, self._inv_dz64, self._ell_tissue,
+                                          self._ell_gas)
+            return (lo, hi) if hi > lo else None
         iv = self._paint_intervals(R, o)
         if iv is None:
             return None
         e_idx, l_idx, k0, k1 = iv
-        if self._compiled:
-            _kernel.paint(labels, l_idx, k0, k1, self._ell_tissue[e_idx])
-            gas_lines = l_idx[self._ell_gas[e_idx]]
-            return (int(gas_lines.min()), int(gas_lines.max()) + 1) if gas_lines.size else None
         la, lb = int(l_idx.min()), int(l_idx.max()) + 1
         sa, sb = int(k0.min()), int(k1.max())
         W = sb - sa + 1
