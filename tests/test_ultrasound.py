@@ -342,8 +342,9 @@ def test_long_axis_pose_shows_more_kidney_than_the_nominal_view():
 # Reference rendering: statistics of the renderer before its speed-up (issue 15, commit 4a094ca),
 # per volunteer and pose of _reference_poses: screen-image mean and standard deviation, the mean
 # gray level of each 56 x 56 block (row-major) and the screen label histogram (Tissue 0..15).
-# The optimised renderer reproduces them exactly on the development machine; the tolerances
-# only absorb last-bit differences of other CPUs/BLAS builds.
+# The optimised numpy renderer reproduces them exactly on the development machine; the
+# tolerances absorb last-bit differences of other CPUs/BLAS builds and of the compiled kernels
+# (gray levels on a rounding boundary, see tests/test_ultrasound_kernel.py).
 _REFERENCE = {
     5: [
         (82.095, 59.63, [16.03, 98.2, 99.53, 15.62, 92.82, 121.21, 115.95, 58.61, 118.81, 98.23,
@@ -386,10 +387,15 @@ def _reference_poses(pat):
     ]
 
 
+@pytest.mark.parametrize("kernel", ["numpy", "compiled"])
 @pytest.mark.parametrize("vid", sorted(_REFERENCE))
-def test_renderer_matches_the_reference_rendering(vid):
+def test_renderer_matches_the_reference_rendering(vid, kernel):
+    from drake_us.ultrasound import kernel as compiled
+
+    if kernel == "compiled" and not compiled.AVAILABLE:
+        pytest.skip(compiled.REASON)
     pat = make_patient(vid)
-    sim = UltrasoundSimulator(pat)
+    sim = UltrasoundSimulator(pat, kernel=kernel)
     for (q, p, f), (mean, std, blocks, counts) in zip(_reference_poses(pat), _REFERENCE[vid]):
         img, lab = sim.render(q, p, f)
         assert img.mean() == pytest.approx(mean, abs=0.05)

@@ -239,16 +239,6 @@ def frame_geometry(gx, gz, R, o, u, Rt, reach, bdry, phi_b, seg_phi, seg_slope, 
 
 
 @njit(**_JIT)
-def paint(labels, l_idx, k0, k1, tissue) -> None:
-    """Paints the organ intervals in order (later ones win): ``labels[l, k0:k1] = tissue``."""
-    for i in range(l_idx.size):
-        t = tissue[i]
-        row = l_idx[i]
-        for s in range(k0[i], k1[i]):
-            labels[row, s] = t
-
-
-@njit(**_JIT)
 def ribs(p, d, labels, K, lo, hi, Rt, x0, tan, cx, rd, cd, rib_label) -> None:
     """Labels as rib the first K samples of each line inside a rib's elliptic cross-section."""
     L = labels.shape[0]
@@ -402,22 +392,22 @@ def frame_display(f, noise, shown_gain, floor, alpha, beta, env, gray) -> None:
 
 
 @njit(**_JIT)
-def frame_screen(gray_pad, labels, coupling, pix, base, w, nn, image, screen_labels) -> None:
+def frame_screen(gray_pad, labels, coupling, pix, base, w, nn, nn_line, image, screen_labels
+                 ) -> None:
     """Scan conversion of one frame (in place), bit for bit ``cv2.remap``'s.
 
     ``gray_pad [L + 1, S + 1]``: the gray levels with a zero last row and column (the constant
     black border). Sector pixels ``pix`` (flat screen indices; all others are 0): ``image`` is
     the bilinear fixed-point interpolation of OpenCV (15-bit weights ``w [4, P]`` of the padded
     samples ``base``, ``base + 1``, ``base + S + 1``, ``base + S + 2``); ``screen_labels`` the
-    nearest polar sample ``nn [P]`` (flat ``[L, S]`` index), NONE on lines with coupling below
-    one half.
+    nearest polar sample ``nn [P]`` (flat ``[L, S]`` index, on line ``nn_line``), NONE on lines
+    with coupling below one half.
     """
     g = gray_pad.reshape(-1)
     lab = labels.reshape(-1)
     img = image.reshape(-1)
     out = screen_labels.reshape(-1)
-    S = labels.shape[1]
-    S1 = S + 1
+    S1 = labels.shape[1] + 1
     img[:] = 0
     out[:] = 0
     w0, w1, w2, w3 = w[0], w[1], w[2], w[3]
@@ -427,9 +417,8 @@ def frame_screen(gray_pad, labels, coupling, pix, base, w, nn, image, screen_lab
                + np.int32(g[b + S1]) * w2[j] + np.int32(g[b + S1 + 1]) * w3[j] + 16384)
         img[pix[j]] = np.uint8(acc >> 15)
     for j in range(pix.size):
-        k = nn[j]
-        if coupling[k // S] >= np.float32(0.5):
-            out[pix[j]] = lab[k]
+        if coupling[nn_line[j]] >= np.float32(0.5):
+            out[pix[j]] = lab[nn[j]]
 
 
 @njit(**_JIT)

@@ -384,6 +384,7 @@ class UltrasoundSimulator:
             raise UltrasoundError("UltrasoundSimulator: scan conversion maps leave the grid")
         self._scr_pix = pix.astype(np.int64)
         self._scr_nn = nn[pix].astype(np.int64)
+        self._scr_nn_line = self._scr_nn // S
         self._scr_base = (xy[pix, 1] * (S + 1) + xy[pix, 0]).astype(np.int64)
         fx, fy = fx[pix], fy[pix]
         self._scr_w = np.ascontiguousarray(np.stack([(32 - fx) * (32 - fy), fx * (32 - fy),
@@ -458,8 +459,8 @@ class UltrasoundSimulator:
                         env_all[n] = ws.env
                         lab_all[n] = labels
                     _kernel.frame_screen(ws.gray_pad, labels, coupling[n], self._scr_pix,
-                                         self._scr_base, self._scr_w, self._scr_nn, images[n],
-                                         out_labels[n])
+                                         self._scr_base, self._scr_w, self._scr_nn,
+                                         self._scr_nn_line, images[n], out_labels[n])
                     continue
                 env = self._frame_envelope(p, labels, coupling[n], d, K, ws)
                 if keep_polar:
