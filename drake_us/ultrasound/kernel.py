@@ -284,8 +284,9 @@ def frame_echo(p, d, labels, K, coupling, lut_Z, lut_sig, lut_log_amp, lut_loss,
     loss0 = np.empty(S, dtype=np.float32)
     log_t = np.empty(S, dtype=np.float32)
     spec = np.empty(S, dtype=np.float32)
-    gain = np.empty(S, dtype=np.float32)
+    cum = np.empty(S, dtype=np.float32)
     amp = np.empty(S, dtype=np.float32)
+    edges = np.empty(S, dtype=np.int64)
     rows = np.empty(S, dtype=np.int32)
     tf = tile.reshape(-1)
     for l in range(L):
@@ -298,9 +299,12 @@ def frame_echo(p, d, labels, K, coupling, lut_Z, lut_sig, lut_log_amp, lut_loss,
             loss0[s] = lut_loss[lab[s]]
             log_t[s] = zero
             spec[s] = zero
+        n_edges = 0
         for s in range(1, S):
             if lab[s] == lab[s - 1]:
                 continue
+            edges[n_edges] = s
+            n_edges += 1
             z1 = zrow[s]
             z0 = zrow[s - 1]
             r = (z1 - z0) / (z1 + z0)
@@ -322,12 +326,15 @@ def frame_echo(p, d, labels, K, coupling, lut_Z, lut_sig, lut_log_amp, lut_loss,
             spec[s] = r * cos2 * cos2 * spec_gain
         # Round-trip log loss before each sample (a sample sees half of its own cell and not
         # its own interface), accumulated in float64.
+        # The gain exp(cum) c is folded into the amplitude's exponential below; the specular
+        # echoes (at the interfaces only) take it here.
         acc = 0.0
         for s in range(S):
             acc += loss0[s] + log_t[s]
-            gain[s] = np.float32(acc) - half * loss0[s] - log_t[s]
-        for s in range(S):
-            gain[s] = expf(gain[s]) * c_l
+            cum[s] = np.float32(acc) - half * loss0[s] - log_t[s]
+        for i in range(n_edges):
+            e = edges[i]
+            spec[e] *= expf(cum[e]) * c_l
         px = p[0, l]
         py = p[1, l]
         pz = p[2, l]
@@ -343,9 +350,9 @@ def frame_echo(p, d, labels, K, coupling, lut_Z, lut_sig, lut_log_amp, lut_loss,
             ti += np.intp(px[s] * inv_tex_dx + tex_off) & 63
             amp[s] += layer_tex[ti] * lut_layer_sig[lab[s]]
         for s in range(S):
-            amp[s] = expf(amp[s]) * gain[s]
+            amp[s] = expf(amp[s] + cum[s]) * c_l
         for s in range(S):
-            out[2 * s] = amp[s] * tf[rows[s]] + spec[s] * gain[s] + ring[s] * c_l
+            out[2 * s] = amp[s] * tf[rows[s]] + spec[s] + ring[s] * c_l
             out[2 * s + 1] = amp[s] * tf[rows[s] + 1]
         if gas_lo <= l < gas_hi:
             first = -1
@@ -354,7 +361,7 @@ def frame_echo(p, d, labels, K, coupling, lut_Z, lut_sig, lut_log_amp, lut_loss,
                     first = s
                     break
             if first >= 0:
-                g0 = reverb_amp * gain[first]  # float32, as the numpy path
+                g0 = reverb_amp * (expf(cum[first]) * c_l)  # float32, as the numpy path
                 k_ds = ds / reverb_len
                 for s in range(first + 1, S):
                     k = s - first
