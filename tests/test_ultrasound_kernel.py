@@ -90,6 +90,22 @@ def test_compiled_scan_conversion_is_cv2_remap():
     np.testing.assert_array_equal(lab, ref)
 
 
+@needs_numba
+def test_no_kernel_compiles_after_construction():
+    """The constructor loads every kernel signature rendering uses: a batch (whose per-frame
+    rotations are slices of the batch's), single frames and reference points add none, so no
+    JIT compile can land inside a timed or closed-loop frame."""
+    sim = UltrasoundSimulator(make_patient(13), kernel="compiled")
+    names = ("frame_geometry", "paint_organs", "ribs", "frame_echo", "frame_display",
+             "frame_screen", "contact")
+    before = {n: len(getattr(kernel, n).signatures) for n in names}
+    q, p, f = _poses(sim.patient)
+    sim.render_batch(q, p, f)
+    sim.render(q[1], p[1], f[1])
+    sim.reference_points(q[2], p[2], f[2])
+    assert {n: len(getattr(kernel, n).signatures) for n in names} == before
+
+
 def test_kernel_option():
     pat = make_patient(5)
     sim = UltrasoundSimulator(pat, kernel="numpy")

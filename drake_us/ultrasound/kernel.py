@@ -484,3 +484,43 @@ def paint_organs(labels, R, o, ell_M, ell_cM, basis, inv_dz, tissue, is_gas) -> 
     if gas_hi == 0:
         gas_lo = 0
     return gas_lo, gas_hi
+
+
+@njit(**_JIT)
+def contact(R_SP, origin, force, elem_P, dir_P, sag, Rt, gel_gap, cos60, cos80, f_min, f_full,
+            n_ap, coupling, u) -> None:
+    """Per-line coupling ``coupling [N, L]`` and surface displacement ``u [N, L]`` (m) of N
+    frames (in place), as ``UltrasoundSimulator._contact`` (float64; the sums of its matrix
+    products and aperture average in a fixed order, so the last bits may differ)."""
+    N = R_SP.shape[0]
+    L = elem_P.shape[0]
+    half = n_ap // 2
+    c_elem = np.empty(L)
+    for n in range(N):
+        R = R_SP[n].astype(np.float64)
+        o = origin[n].astype(np.float64)
+        fr = (force[n] - f_min) / (f_full - f_min)
+        fr = min(max(fr, 0.0), 1.0)
+        ff = fr * fr * (3.0 - 2.0 * fr)
+        for j in range(L):
+            ex, ez = elem_P[j, 0], elem_P[j, 2]
+            y = ex * R[1, 0] + ez * R[1, 2] + o[1]
+            z = ex * R[2, 0] + ez * R[2, 2] + o[2]
+            e = Rt - math.sqrt(y * y + (Rt - z) * (Rt - z))
+            gap = -e - sag[j]
+            c = min(max(1.0 - max(gap, 0.0) / gel_gap, 0.0), 1.0)
+            bx, bz = dir_P[j, 0], dir_P[j, 2]
+            by_ = bx * R[1, 0] + bz * R[1, 2]
+            bz_ = bx * R[2, 0] + bz * R[2, 2]
+            ny = -y
+            nz = Rt - z
+            norm = max(math.sqrt(ny * ny + nz * nz), 1e-12)
+            cos_in = by_ * (ny / norm) + bz_ * (nz / norm)
+            c *= min(max((cos_in - cos80) / (cos60 - cos80), 0.0), 1.0)
+            c_elem[j] = c
+            u[n, j] = max(e, -sag[j])
+        for j in range(L):  # aperture average, edge elements repeated
+            acc = 0.0
+            for k in range(n_ap):
+                acc += c_elem[min(max(j - half + k, 0), L - 1)]
+            coupling[n, j] = np.float32(acc / n_ap * ff)

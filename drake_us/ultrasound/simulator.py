@@ -390,7 +390,13 @@ class UltrasoundSimulator:
         self._scr_w = np.ascontiguousarray(np.stack([(32 - fx) * (32 - fy), fx * (32 - fy),
                                                      (32 - fx) * fy, fx * fy]) * 32,
                                            dtype=np.int32)
+        # Warm-up: loads (or compiles) every kernel with the argument types rendering uses, so
+        # that no later frame does; the ribs kernel also where this pose meets no wall sample.
         self.simulate(np.array([[1.0, 0.0, 0.0, 0.0]]), np.zeros((1, 3)), np.array([8.0]))
+        if self.patient.ribs:
+            ws = self._buffers()
+            _kernel.ribs(ws.p, ws.d, ws.labels, 0, self._rib_lo, self._rib_hi, self._Rt,
+                         *self._rib_cols, np.uint8(Tissue.RIB))
 
     # ------------------------------------------------------------------ public API
 
@@ -423,7 +429,7 @@ class UltrasoundSimulator:
         q, p, f = self._check_batch(q_SP, p_SP, force_N)
         pr = self.probe
         N, L, S = q.shape[0], self._L, self._S
-        R_SP = _rotation_matrices(q)
+        R_SP = np.ascontiguousarray(_rotation_matrices(q))  # one [3, 3] block per frame
         delta = self._indentation(f)
         origin = p.copy()
         origin[:, 2] += delta
@@ -510,7 +516,7 @@ class UltrasoundSimulator:
         """
         q, p, f = self._check_batch(np.asarray(q_SP)[None], np.asarray(p_SP)[None],
                                     np.array([force_N], dtype=np.float64))
-        R_SP = _rotation_matrices(q)
+        R_SP = np.ascontiguousarray(_rotation_matrices(q))  # one [3, 3] block per frame
         origin = p.copy()
         origin[:, 2] += self._indentation(f)
         origin = origin.astype(np.float32)
@@ -889,6 +895,17 @@ class UltrasoundSimulator:
         """
         pr = self.probe
         Rt = self.patient.torso_radius_m
+        if self._compiled:
+            n = R_SP.shape[0]
+            coupling = np.empty((n, self._L), dtype=np.float32)
+            u = np.empty((n, self._L))
+            _kernel.contact(np.ascontiguousarray(R_SP), np.ascontiguousarray(origin),
+                            np.ascontiguousarray(force), pr.element_positions_P,
+                            pr.line_directions_P, self._sag, float(Rt), float(pr.gel_gap_m),
+                            float(self._cos60), float(self._cos80),
+                            float(pr.min_coupling_force_N), float(pr.full_coupling_force_N),
+                            len(self._aperture), coupling, u)
+            return coupling, u
         R_T = R_SP.transpose(0, 2, 1).astype(np.float64)
         elem = np.matmul(pr.element_positions_P[None], R_T)
         elem += origin[:, None, :].astype(np.float64)
