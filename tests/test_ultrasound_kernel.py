@@ -74,7 +74,7 @@ def test_compiled_scan_conversion_is_cv2_remap():
     coupling = np.ones(L, dtype=np.float32)
     coupling[:10] = 0.2
     coupling[-3:] = 0.49
-    pad = np.zeros((L + 1, S + 1), dtype=np.uint8)
+    pad = np.zeros((L + 1, S + 1), dtype=np.int32)
     pad[:L, :S] = gray
     img = np.full((224, 224), 7, dtype=np.uint8)
     lab = np.full((224, 224), 7, dtype=np.uint8)

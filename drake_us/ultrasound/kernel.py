@@ -377,8 +377,8 @@ def frame_echo(p, d, labels, K, coupling, lut_Z, lut_sig, lut_log_amp, lut_loss,
 @njit(**_JIT)
 def frame_display(f, noise, shown_gain, floor, alpha, beta, env, gray) -> None:
     """Envelope ``env [L, S]`` of the filtered signal ``f [L, S, 2]`` plus noise, and its gray
-    levels ``gray [L, >= S]`` (uint8): ``|alpha log(max(env gain, floor)) + beta|``, rounded,
-    saturated. (Flat 1-D views: the loop vectorises, which it does not with 3-D indexing.)"""
+    levels ``gray [L, >= S]`` (0..255, any integer type): ``|alpha log(max(env gain, floor)) +
+    beta|``, rounded, saturated. (Flat 1-D views: the loop vectorises, which it does not with 3-D indexing.)"""
     L, S = env.shape
     ff = f.reshape(-1)
     nn = noise.reshape(-1)
@@ -395,7 +395,7 @@ def frame_display(f, noise, shown_gain, floor, alpha, beta, env, gray) -> None:
             ee[i] = e
             v = max(e * shown_gain[s], floor)
             g = min(np.rint(abs(logf(v) * alpha + beta)), top)
-            gg[s] = np.uint8(np.int32(g))
+            gg[s] = np.int32(g)
 
 
 @njit(**_JIT)
@@ -403,8 +403,8 @@ def frame_screen(gray_pad, labels, coupling, pix, base, w, nn, nn_line, image, s
                  ) -> None:
     """Scan conversion of one frame (in place), bit for bit ``cv2.remap``'s.
 
-    ``gray_pad [L + 1, S + 1]``: the gray levels with a zero last row and column (the constant
-    black border). Sector pixels ``pix`` (flat screen indices; all others are 0): ``image`` is
+    ``gray_pad [L + 1, S + 1]`` (int32, so that the gathers vectorise): the gray levels with a
+    zero last row and column (the constant black border). Sector pixels ``pix`` (flat screen indices; all others are 0): ``image`` is
     the bilinear fixed-point interpolation of OpenCV (15-bit weights ``w [4, P]`` of the padded
     samples ``base``, ``base + 1``, ``base + S + 1``, ``base + S + 2``); ``screen_labels`` the
     nearest polar sample ``nn [P]`` (flat ``[L, S]`` index, on line ``nn_line``), NONE on lines
@@ -420,8 +420,8 @@ def frame_screen(gray_pad, labels, coupling, pix, base, w, nn, nn_line, image, s
     w0, w1, w2, w3 = w[0], w[1], w[2], w[3]
     for j in range(pix.size):
         b = base[j]
-        acc = (np.int32(g[b]) * w0[j] + np.int32(g[b + 1]) * w1[j]
-               + np.int32(g[b + S1]) * w2[j] + np.int32(g[b + S1 + 1]) * w3[j] + 16384)
+        acc = (g[b] * w0[j] + g[b + 1] * w1[j] + g[b + S1] * w2[j] + g[b + S1 + 1] * w3[j]
+               + 16384)
         img[pix[j]] = np.uint8(acc >> 15)
     for j in range(pix.size):
         if coupling[nn_line[j]] >= np.float32(0.5):

@@ -164,7 +164,7 @@ class _FrameBuffers:
         self.iq, self.psf = f32(L, S, 2), f32(L, S, 2)
         self.labels = np.empty((L, S), dtype=np.uint8)
         self.gray = np.empty((L, S), dtype=np.uint8)
-        self.gray_pad = np.zeros((L + 1, S + 1), dtype=np.uint8)  # zero border (compiled path)
+        self.gray_pad = np.zeros((L + 1, S + 1), dtype=np.int32)  # zero border (compiled)
         self.mask = np.empty((L, S), dtype=bool)
         self.boundary_ge = np.empty((n_boundaries, L, S), dtype=bool)  # wall-segment search
         self.gas_rows: tuple[int, int] | None = None  # lines a gas pocket meets
