@@ -378,7 +378,8 @@ def frame_echo(p, d, labels, K, coupling, lut_Z, lut_sig, lut_log_amp, lut_loss,
 def frame_display(f, noise, shown_gain, floor, alpha, beta, env, gray) -> None:
     """Envelope ``env [L, S]`` of the filtered signal ``f [L, S, 2]`` plus noise, and its gray
     levels ``gray [L, >= S]`` (0..255, any integer type): ``|alpha log(max(env gain, floor)) +
-    beta|``, rounded, saturated. (Flat 1-D views: the loop vectorises, which it does not with 3-D indexing.)"""
+    beta|``, rounded, saturated. (Flat 1-D views: the loop vectorises, which it does not with
+    3-D indexing.)"""
     L, S = env.shape
     ff = f.reshape(-1)
     nn = noise.reshape(-1)
@@ -404,11 +405,11 @@ def frame_screen(gray_pad, labels, coupling, pix, base, w, nn, nn_line, image, s
     """Scan conversion of one frame (in place), bit for bit ``cv2.remap``'s.
 
     ``gray_pad [L + 1, S + 1]`` (int32, so that the gathers vectorise): the gray levels with a
-    zero last row and column (the constant black border). Sector pixels ``pix`` (flat screen indices; all others are 0): ``image`` is
-    the bilinear fixed-point interpolation of OpenCV (15-bit weights ``w [4, P]`` of the padded
-    samples ``base``, ``base + 1``, ``base + S + 1``, ``base + S + 2``); ``screen_labels`` the
-    nearest polar sample ``nn [P]`` (flat ``[L, S]`` index, on line ``nn_line``), NONE on lines
-    with coupling below one half.
+    zero last row and column (the constant black border). Sector pixels ``pix`` (flat screen
+    indices; all others are 0): ``image`` is the bilinear fixed-point interpolation of OpenCV
+    (15-bit weights ``w [4, P]`` of the padded samples ``base``, ``base + 1``, ``base + S + 1``,
+    ``base + S + 2``); ``screen_labels`` the nearest polar sample ``nn [P]`` (flat ``[L, S]``
+    index, on line ``nn_line``), NONE on lines with coupling below one half.
     """
     g = gray_pad.reshape(-1)
     lab = labels.reshape(-1)
