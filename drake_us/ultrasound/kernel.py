@@ -1,25 +1,29 @@
 """Compiled (numba) per-frame kernels of the ultrasound renderer.
 
 The numpy/OpenCV path of ``simulator.py`` makes ~250 passes over a frame's polar grid; these
-kernels fuse the per-sample work into three loops over the grid, with the same arithmetic in the
-same order (float32 throughout, as the numpy path):
+kernels fuse the per-sample work into a few loops per scan line, with the same arithmetic in the
+same order where it can be (float32 as the numpy path; float64 for contact and organs):
 
+* ``contact``: per-line coupling and surface displacement of a batch (``_contact``).
 * ``frame_geometry``: sample positions in S, depth below the skin, inverse wall compression,
-  depth-table labels (the numpy path's ``_frame_labels`` before the organs).
-* ``frame_echo``: organ painting from the per-line intervals, ribs, the echo model (impedance
-  steps, specular echoes, round-trip loss, speckle-field hash and lookup, texture, wall texture,
-  probe ring-down, gas reverberation) up to the in-phase/quadrature signal before the PSF.
+  depth-table labels (``_frame_labels`` before the organs).
+* ``paint_organs``: each line's interval in each organ ellipsoid, painted in order; ``ribs``.
+* ``frame_echo``: the echo model (impedance steps, specular echoes, round-trip loss,
+  speckle-field hash and lookup, texture, wall texture, probe ring-down, gas reverberation) up
+  to the in-phase/quadrature signal before the PSF.
 * ``frame_display``: electronic noise, envelope, gain, log compression to gray levels.
+* ``frame_screen``: scan conversion, bit for bit ``cv2.remap``'s (bilinear fixed point, nearest).
 
-The PSF (``cv2.sepFilter2D``) and the scan conversion (``cv2.remap``) stay in OpenCV. Results
-equal the numpy path's up to the last bits of the transcendental functions (numba calls the C
-library's ``expf``/``logf``/``atan2f``, the numpy path OpenCV's and numpy's own) and of the
-row-wise cumulative loss (a running sum here, differences of an integral image there): see
-``tests/test_ultrasound_kernel.py`` for the tolerances. The integer speckle hash is exact.
+The PSF stays in OpenCV (``cv2.sepFilter2D``). Loops are kept simple and free of C-library calls
+so that they vectorise (``expf``/``logf`` below are branch-free polynomials). Results equal the
+numpy path's up to the last bits of exp/log (these polynomials against OpenCV's and numpy's own)
+and of the row-wise cumulative loss (a running sum here, differences of an integral image there):
+labels, coupling and the speckle hash are exact, gray levels on a rounding boundary move by one
+(``tests/test_ultrasound_kernel.py`` has the tolerances).
 
 numba is imported here only; without it ``AVAILABLE`` is False and ``REASON`` says why, and the
 simulator falls back to the numpy path. ``cache=True`` keeps the compiled code on disk, so only
-the first process on a machine compiles (seconds); later ones load it (well under a second).
+the first process on a machine compiles (10-30 s); later ones load it (under a second).
 """
 
 from __future__ import annotations
