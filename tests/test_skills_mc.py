@@ -35,6 +35,7 @@ def test_scorer_prefers_true_pairs(fitted):
 
 def test_best_of_n_beats_random_candidates_and_comes_from_the_pool(fitted):
     mc, V, W = fitted
+    assert mc.prior_weight == 0.0  # the default: the uncorrected scorer
     Vt, Wt = V[1000:], W[1000:]
     w, score = mc.predict(Vt, n_candidates=200, rng=np.random.default_rng(1))
     assert w.shape == (200, 10) and score.shape == (200,)
@@ -43,8 +44,11 @@ def test_best_of_n_beats_random_candidates_and_comes_from_the_pool(fitted):
     rnd = mc.pool_[np.random.default_rng(2).integers(0, len(mc.pool_), 200)]
     err = np.abs(w[:, 6] - Wt[:, 6]).mean()
     assert err < 0.5 * np.abs(rnd[:, 6] - Wt[:, 6]).mean()
-    # The returned candidate is the best of its draw: re-scoring agrees.
-    np.testing.assert_allclose(score, mc.score(Vt, w[:, None, :])[:, 0], rtol=1e-9)
+    # The returned candidate is the best of its draw: its ranking score (MLP + prior) agrees.
+    where = {tuple(r): i for i, r in enumerate(mc.pool_)}
+    prior = mc.pool_log_prior_[[where[tuple(r)] for r in w]]
+    np.testing.assert_allclose(score, mc.score(Vt, w[:, None, :])[:, 0]
+                               + mc.prior_weight * prior, rtol=1e-9)
 
 
 def test_n_range_and_determinism(fitted):
@@ -93,6 +97,29 @@ def test_similarity_scorer_does_not_get_worse_with_more_samples():
     # Its score ranks near misses: a small step from the truth scores above a big one.
     s = mc.score(V[1200:1300], np.stack([W[1200:1300], W[1200:1300] + 0.5 * W.std(0)], 1))
     assert np.mean(s[:, 0] > s[:, 1]) > 0.9
+
+
+def test_infonce_with_the_pool_prior_does_not_get_worse_with_more_samples():
+    V, W = _data(1600, seed=2)
+    mc = McBaseline(hidden=(64, 64), epochs=15, batch_size=128, seed=0,
+                    prior_weight=1.0).fit(V[:1200], W[:1200])
+    assert mc.pool_log_prior_.shape == (len(mc.pool_),)
+    err = _best_of_n_errors(mc, V[1200:], W[1200:], (10, 100, 1000))
+    assert err[2] <= 1.02 * err[0] and err[1] <= 1.02 * err[0], err
+    # prior_weight 0: the plain arg-max of the MLP score.
+    raw = McBaseline.from_arrays({**mc.settings(), "prior_weight": 0.0}, mc.get_params_arrays())
+    w, s = raw.predict(V[1200:1210], 64, np.random.default_rng(0))
+    np.testing.assert_allclose(s, raw.score(V[1200:1210], w[:, None, :])[:, 0], rtol=1e-9)
+
+
+def test_models_without_a_stored_prior_fit_the_same_one_at_load(fitted):
+    mc, V, _ = fitted
+    arrays = mc.get_params_arrays()
+    del arrays["pool_log_prior"]
+    old = McBaseline.from_arrays(mc.settings(), arrays)
+    np.testing.assert_allclose(old.pool_log_prior_, mc.pool_log_prior_, rtol=1e-6, atol=1e-6)
+    with pytest.raises(PolicyError, match="prior_weight"):
+        McBaseline(prior_weight=-1.0)
 
 
 def test_objective_is_a_setting_and_old_models_read_as_infonce(fitted):

@@ -14,10 +14,16 @@ fits an image feature ``v``. Online, N candidates are drawn uniformly from the t
   pair from a random one. The optimal regressor is ``-E[|w_c - w|^2 | v]``, whose arg-max over
   candidates is the candidate closest to the posterior mean, so best-of-N does not get worse as
   N grows (it converges to the nearest pool point to that mean).
-- ``infonce`` (the default, the earlier scorer): the cross-entropy of picking ``w_i``
-  among its group's candidates (easy in-batch negatives). It learns roughly
-  ``log p(w|v) / p(w)``; its arg-max over many candidates favours tail values of ``w``, so
-  best-of-N degrades with N (measured, docs/results.md).
+- ``infonce`` (the default): the cross-entropy of picking ``w_i`` among its group's candidates
+  (in-batch negatives drawn from the training ``w``). Its optimum is ``log p(w|v) / p(w)`` up to
+  a per-image constant, whose arg-max over many candidates favours tail values of ``w`` (rare
+  ``w`` get the largest ratio): alone, best-of-N degrades with N (measured, docs/skills.md).
+  As an option the candidates are ranked by ``s(v, w) + prior_weight · log p̂(w)``, with ``p̂``
+  a Gaussian mixture fitted to the candidate pool (``prior_components``, full covariances, in
+  standardised units): with ``prior_weight = 1`` that is ``log p(w|v)`` up to a constant, so
+  best-of-N approaches the posterior mode as N grows. Measured on the benchmark it lowers the
+  pose error but raises the force error (docs/skills.md), so the default stays 0 (the
+  uncorrected scorer).
 
 (Groups bound the cost: all-pairs scoring of a whole batch grows with its square.)
 
@@ -52,6 +58,8 @@ class McBaseline:
             ``infonce`` (see the module docstring).
         hard_negatives: near-miss candidates per true pair (``similarity``).
         hard_scale: (low, high) standard deviations, in standardised units, of the near misses.
+        prior_weight: weight of the pool density's log in the ranking (``infonce``; 0: off).
+        prior_components: Gaussian components of that density.
         max_pool: at most this many training ``w`` are kept as the candidate pool (evenly spaced).
         seed: seeds initialisation, batching and candidate sampling.
     """
@@ -60,8 +68,8 @@ class McBaseline:
                  epochs: int = 10, batch_size: int = 256, group_size: int = 32,
                  lr: float = 1e-3, weight_decay: float = 1e-4, temperature: float = 1.0,
                  max_pool: int = 20000, seed: int = 0, objective: str = "infonce",
-                 hard_negatives: int = 16, hard_scale: tuple[float, float] = (0.03, 1.0)
-                 ) -> None:
+                 hard_negatives: int = 16, hard_scale: tuple[float, float] = (0.03, 1.0),
+                 prior_weight: float = 0.0, prior_components: int = 16) -> None:
         self.hidden = tuple(int(h) for h in hidden)
         self.n_candidates = int(n_candidates)
         self.epochs = int(epochs)
@@ -82,6 +90,12 @@ class McBaseline:
         if self.hard_negatives < 0 or not 0 < lo <= hi:
             raise PolicyError("MC: hard_negatives must be >= 0 and 0 < hard_scale[0] <= [1]")
         self.hard_scale = (lo, hi)
+        self.prior_weight = float(prior_weight)
+        self.prior_components = int(prior_components)
+        if not (np.isfinite(self.prior_weight) and self.prior_weight >= 0) \
+                or self.prior_components < 1:
+            raise PolicyError("MC: prior_weight must be finite and >= 0, prior_components >= 1; "
+                              f"got {prior_weight!r}, {prior_components!r}")
         self._fitted = False
         self._rng = np.random.default_rng(seed)
 
@@ -91,7 +105,8 @@ class McBaseline:
                 "group_size": self.group_size, "lr": self.lr,
                 "weight_decay": self.weight_decay, "temperature": self.temperature,
                 "max_pool": self.max_pool, "seed": self.seed, "objective": self.objective,
-                "hard_negatives": self.hard_negatives, "hard_scale": list(self.hard_scale)}
+                "hard_negatives": self.hard_negatives, "hard_scale": list(self.hard_scale),
+                "prior_weight": self.prior_weight, "prior_components": self.prior_components}
 
     def _build(self, v_dim: int) -> nn.Sequential:
         layers: list[nn.Module] = []
@@ -146,8 +161,21 @@ class McBaseline:
                           for lin in net if isinstance(lin, nn.Linear)], V.shape[1])
         pool = np.linspace(0, n - 1, min(n, self.max_pool)).astype(np.int64)
         self.pool_ = W[pool]
+        self.pool_log_prior_ = self._pool_log_prior()
         self._fitted = True
         return self
+
+    def _pool_log_prior(self) -> FloatArray:
+        """``log p̂(w)`` of every pool point: a Gaussian mixture fitted to the pool (standardised;
+        deterministic in ``seed``)."""
+        from sklearn.mixture import GaussianMixture
+
+        z = (self.pool_ - self.w_mean_) / self.w_scale_
+        k = min(self.prior_components, z.shape[0])
+        if z.shape[0] < 2:
+            return np.zeros(z.shape[0])
+        gm = GaussianMixture(k, covariance_type="full", reg_covar=1e-4, random_state=self.seed)
+        return gm.fit(z).score_samples(z)
 
     def _similarity_loss(self, net: nn.Sequential, v: torch.Tensor, w: torch.Tensor,
                          g: torch.Generator) -> torch.Tensor:
@@ -197,6 +225,7 @@ class McBaseline:
         self._check_fitted()
         out = {"v_mean": self.v_mean_, "v_scale": self.v_scale_, "w_mean": self.w_mean_,
                "w_scale": self.w_scale_, "pool": self.pool_,
+               "pool_log_prior": self.pool_log_prior_,
                "v_dim": np.array(self.v_dim_, dtype=np.int64)}
         for i, (W, b) in enumerate(self.layers_):
             out[f"layer{i}_weight"] = W
@@ -236,6 +265,12 @@ class McBaseline:
         mc.w_mean_, mc.w_scale_ = np.asarray(arrays["w_mean"], float), np.asarray(
             arrays["w_scale"], float)
         mc.pool_ = np.asarray(arrays["pool"], np.float64)
+        if "pool_log_prior" in arrays:
+            mc.pool_log_prior_ = np.asarray(arrays["pool_log_prior"], np.float64)
+            if mc.pool_log_prior_.shape != (len(mc.pool_),):
+                raise PolicyError(f"MC arrays: pool_log_prior must have shape ({len(mc.pool_)},)")
+        else:  # a model saved before the prior existed: the same density, fitted now
+            mc.pool_log_prior_ = mc._pool_log_prior()
         mc._set_arrays(layers, v_dim)
         mc._fitted = True
         return mc
@@ -276,6 +311,8 @@ class McBaseline:
         idx = g.integers(0, self.pool_.shape[0], size=(V.shape[0], n))
         cand = self.pool_[idx]  # [B, N, 10]
         s = self.score(V, cand)
+        if self.objective == "infonce" and self.prior_weight > 0:
+            s = s + self.prior_weight * self.pool_log_prior_[idx]  # -> log p(w|v) + const
         best = np.argmax(s, axis=1)
         rows = np.arange(V.shape[0])
         return cand[rows, best], s[rows, best]
