@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.distance import cdist
 
 from drake_us.geometry import quat_geodesic_deg
 
@@ -58,6 +57,15 @@ def geodesic_deg(q1: ArrayLike, q2: ArrayLike) -> FloatArray:
     return out
 
 
+def _pairwise(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Euclidean distances [n, m] between rows (scipy.spatial costs ~0.5 s of start-up)."""
+    d2 = (X * X).sum(1)[:, None] + (Y * Y).sum(1)[None, :] - 2.0 * (X @ Y.T)
+    d = np.sqrt(np.maximum(d2, 0.0))
+    if X is Y:
+        np.fill_diagonal(d, 0.0)  # exact zeros, not the expansion's rounding
+    return d
+
+
 def energy_distance(X: ArrayLike, Y: ArrayLike, max_points: int = 1500, seed: int = 0) -> float:
     """Energy distance 2E|X−Y| − E|X−X'| − E|Y−Y'| (Euclidean; ≥ 0, 0 iff equal in law).
 
@@ -74,9 +82,9 @@ def energy_distance(X: ArrayLike, Y: ArrayLike, max_points: int = 1500, seed: in
     X, Y = thin(X), thin(Y)
     if X.shape[0] < 2 or Y.shape[0] < 2:
         return float("nan")
-    xy = cdist(X, Y).mean()
-    xx = cdist(X, X).sum() / (X.shape[0] * (X.shape[0] - 1))
-    yy = cdist(Y, Y).sum() / (Y.shape[0] * (Y.shape[0] - 1))
+    xy = _pairwise(X, Y).mean()
+    xx = _pairwise(X, X).sum() / (X.shape[0] * (X.shape[0] - 1))
+    yy = _pairwise(Y, Y).sum() / (Y.shape[0] * (Y.shape[0] - 1))
     return float(max(2.0 * xy - xx - yy, 0.0))
 
 

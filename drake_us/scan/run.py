@@ -316,6 +316,7 @@ def simulate_scan(diagram, parts, scenario, options: ScanOptions, out=sys.stderr
     seed_station_context(diagram, ctx, scenario.random_seed)
     sim.set_target_realtime_rate(float(options.realtime_rate))
     sim.Initialize()
+    ready_unix_s = time.time()  # ready for the first step (benchmarks/bench_startup.py)
     ctl_ctx = ctl.GetMyContextFromRoot(ctx)
     st_ctx = station.GetMyContextFromRoot(ctx)
     tty = hasattr(out, "isatty") and out.isatty()
@@ -342,7 +343,7 @@ def simulate_scan(diagram, parts, scenario, options: ScanOptions, out=sys.stderr
     cpu = time.process_time() - cpu0
     return {"sim_time_s": float(sim.get_context().get_time()), "wall_time_s": wall,
             "cpu_time_s": cpu, "finished": done_at is not None, "t_max_s": t_max,
-            "context": ctx, "simulator": sim}
+            "ready_unix_s": ready_unix_s, "context": ctx, "simulator": sim}
 
 
 def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
@@ -401,6 +402,7 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
     m["sim_time_s"] = timing["sim_time_s"]
     m["wall_time_s"] = timing["wall_time_s"]
     m["cpu_time_s"] = timing["cpu_time_s"]
+    m["ready_unix_s"] = timing["ready_unix_s"]
     m["realtime_factor"] = timing["sim_time_s"] / max(timing["wall_time_s"], 1e-9)
     m["realtime_factor_cpu"] = timing["sim_time_s"] / max(timing["cpu_time_s"], 1e-9)
     m["finished"] = bool(timing["finished"])

@@ -29,8 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import erf
-from scipy.stats import chi2
+from scipy.special import erf, gammaincinv
 
 from drake_us.skills.gmr import (
     FloatArray,
@@ -56,7 +55,8 @@ def sigma_radius_sq(m: float, dim: int, reading: str) -> float:
     if reading == "literal":
         return float(m) ** 2
     if reading == "mass":
-        return float(chi2.ppf(erf(m / np.sqrt(2.0)), dim))
+        # chi2.ppf(p, k) = 2 gammaincinv(k/2, p) (scipy.stats costs ~1 s of start-up)
+        return float(2.0 * gammaincinv(0.5 * dim, erf(m / np.sqrt(2.0))))
     raise PolicyError(f"m-sigma reading must be one of {READINGS}, got {reading!r}")
 
 
