@@ -9,8 +9,13 @@ F/T sensor as an ATI Net F/T (RDT over UDP) and the scanner's video output as MJ
 (``drake_us.station.mock``). It runs the simulation at real time until ``--duration``
 or SIGINT/SIGTERM. Fault injection: SIGUSR1 (or ``--pause-ft-after S``) silences the F/T
 sensor, SIGUSR2 (or ``--pause-video-after S``) the video; ``--stop-arm-after S`` ends the process
-(the arm status stops). Prints one ``mock_hardware: ready`` line when serving. Bad arguments
-print one line, exit code 2.
+(the arm status stops). Network faults (docs/reliability.md): ``--netft-loss``,
+``--netft-duplicate``, ``--netft-reorder`` (probabilities per Net F/T record, seeded by the
+scenario's ``random_seed``), ``--netft-stall-at S`` (the sensor hangs for ``--netft-stall-s``,
+0.2 s), ``--video-stall-at S`` (the MJPEG stream stops for ``--video-stall-s``, 0.5 s),
+``--junk-lcm-every S`` (malformed messages on the arm's status and command channels). The
+scenario's patient faults (``faults:``) act on the simulated patient. Prints one
+``mock_hardware: ready`` line when serving. Bad arguments print one line, exit code 2.
 """
 
 from __future__ import annotations
@@ -25,11 +30,13 @@ from pathlib import Path
 
 os.environ.setdefault("DRAKE_ALLOW_NETWORK", "lcm:meshcat")
 
+from pydrake.lcm import DrakeLcm  # noqa: E402
 from pydrake.systems.analysis import Simulator  # noqa: E402
 
 from drake_us.checks import check_range, user_error_message  # noqa: E402
 from drake_us.hardware.config import load_calibration  # noqa: E402
 from drake_us.hardware.gravity import FtCalibration  # noqa: E402
+from drake_us.hardware.netft import NetworkFaults  # noqa: E402
 from drake_us.station import load_scenario, seed_station_context  # noqa: E402
 from drake_us.station.mock import BuildMockHardware, MockHardwareError  # noqa: E402
 
@@ -52,6 +59,22 @@ def _parser() -> argparse.ArgumentParser:
                    help="stop the video after S simulated seconds")
     p.add_argument("--stop-arm-after", type=float, default=math.inf, metavar="S",
                    help="stop the process (and the arm status) after S simulated seconds")
+    p.add_argument("--netft-loss", type=float, default=0.0, metavar="P",
+                   help="probability a Net F/T record is lost (e.g. 0.1)")
+    p.add_argument("--netft-duplicate", type=float, default=0.0, metavar="P",
+                   help="probability a Net F/T record is sent twice")
+    p.add_argument("--netft-reorder", type=float, default=0.0, metavar="P",
+                   help="probability a Net F/T record arrives after the next one")
+    p.add_argument("--netft-stall-at", type=float, default=math.inf, metavar="S",
+                   help="the Net F/T hangs at S simulated seconds for --netft-stall-s")
+    p.add_argument("--netft-stall-s", type=float, default=0.2, metavar="D",
+                   help="length of the Net F/T stall (0.2 s)")
+    p.add_argument("--video-stall-at", type=float, default=math.inf, metavar="S",
+                   help="the MJPEG stream stops at S simulated seconds for --video-stall-s")
+    p.add_argument("--video-stall-s", type=float, default=0.5, metavar="D",
+                   help="length of the video stall (0.5 s)")
+    p.add_argument("--junk-lcm-every", type=float, default=math.inf, metavar="S",
+                   help="publish malformed messages on the arm's LCM channels every S seconds")
     p.add_argument("--ft-in-process", action="store_true",
                    help="stream the Net F/T from a thread of this process, not a child process")
     p.add_argument("--quiet", action="store_true", help="no periodic status lines")
@@ -75,7 +98,18 @@ def main(argv: list[str] | None = None) -> int:
         cal = (FtCalibration.load(args.calibration) if args.calibration
                else load_calibration(scenario.hardware.ft, Path.cwd()))
         scenario.meshcat.enabled = False
-        mock = BuildMockHardware(scenario, calibration=cal, ft_process=not args.ft_in_process)
+        for flag in ("netft_stall_s", "video_stall_s"):
+            check_range(getattr(args, flag), f"--{flag.replace('_', '-')}", 0.0, unit="s",
+                        error=MockHardwareError)
+        for flag in ("netft_loss", "netft_duplicate", "netft_reorder"):
+            check_range(getattr(args, flag), f"--{flag.replace('_', '-')}", 0.0, 1.0,
+                        error=MockHardwareError)
+        check_range(args.junk_lcm_every, "--junk-lcm-every", 0.0, unit="s", lo_open=True,
+                    allow_inf=True, error=MockHardwareError)
+        network = NetworkFaults(loss=args.netft_loss, duplicate=args.netft_duplicate,
+                                reorder=args.netft_reorder, seed=scenario.random_seed)
+        mock = BuildMockHardware(scenario, calibration=cal, ft_process=not args.ft_in_process,
+                                 network=network)
     except Exception as e:
         msg = user_error_message(e)  # the project's, OS and decode errors: one line
         if msg is None:
@@ -112,9 +146,30 @@ def main(argv: list[str] | None = None) -> int:
         wall0, last = time.monotonic(), -math.inf
         t = 0.0
         end = min(args.duration, args.stop_arm_after)
+        junk_bus = DrakeLcm(mock.lcm_url) if math.isfinite(args.junk_lcm_every) else None
+        next_junk = args.junk_lcm_every
+        video_resume = math.inf
         while not flags["stop"] and t < end:
             t = min(t + 0.05, end)
             sim.AdvanceTo(t)
+            if t >= args.netft_stall_at and not flags.get("fs"):
+                mock.netft.server.stall(args.netft_stall_s)
+                flags["fs"] = True
+                print(f"mock_hardware: t={t:.2f} s: F/T stalls for {args.netft_stall_s} s",
+                      flush=True)
+            if t >= args.video_stall_at and not flags.get("vs"):
+                mock.mjpeg.server.pause()
+                flags["vs"], video_resume = True, t + args.video_stall_s
+                print(f"mock_hardware: t={t:.2f} s: video stalls for {args.video_stall_s} s",
+                      flush=True)
+            if t >= video_resume and not flags.get("vp"):
+                mock.mjpeg.server.resume()
+                video_resume = math.inf
+            if junk_bus is not None and t >= next_junk:
+                for channel in (scenario.hardware.arm.status_channel,
+                                scenario.hardware.arm.command_channel):
+                    junk_bus.Publish(channel=channel, buffer=b"\x01junk" * 3)
+                next_junk += args.junk_lcm_every
             if (flags["pause_ft"] or t >= args.pause_ft_after) and not flags.get("fp"):
                 mock.netft.server.pause()
                 flags["fp"] = True

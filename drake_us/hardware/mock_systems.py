@@ -80,6 +80,7 @@ class NetFtMockSystem(_RawWrenchMixin, LeafSystem):
         update_rate_hz: float = 500.0,
         rdt_rate_hz: float = 1000.0,
         server=None,
+        network=None,
     ):
         LeafSystem.__init__(self)
         self._declare_wrench_inputs(calibration, mounting)
@@ -87,8 +88,9 @@ class NetFtMockSystem(_RawWrenchMixin, LeafSystem):
         self._latest = np.zeros(6)
         #: ``server``: a ready server with ``update(wrench)``, ``start``, ``stop``, ``pause``,
         #: ``address`` (e.g. ``ProcessNetFtServer``) instead of an in-process MockNetFtServer.
+        #: ``network``: ``NetworkFaults`` of the in-process server's link.
         self.server = server if server is not None else MockNetFtServer(
-            self._current, scale, host=host, port=port, rate_hz=rdt_rate_hz)
+            self._current, scale, host=host, port=port, rate_hz=rdt_rate_hz, network=network)
         self.DeclarePeriodicPublishEvent(1.0 / update_rate_hz, 0.0, self._publish)
 
     @property

@@ -30,6 +30,7 @@ reading are mapped into the project's sensor frame T by a ``SensorMounting`` (se
 from __future__ import annotations
 
 import enum
+import math
 import platform
 import socket
 import struct
@@ -540,6 +541,32 @@ class NetFtClient:
 # --------------------------------------------------------------------------- mock sensor
 
 
+@dataclass(frozen=True)
+class NetworkFaults:
+    """Faults of the link between the mock sensor and its client, per record, seeded.
+
+    ``loss``: probability a record is dropped (its sequence number is still used: a gap);
+    ``duplicate``: probability it is sent twice; ``reorder``: probability it is held back and
+    sent after the next one. Probabilities in [0, 1].
+    """
+
+    loss: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("loss", "duplicate", "reorder"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
+                raise ValueError(f"NetworkFaults: {name} must be a probability in [0, 1], "
+                                 f"got {v!r}")
+
+    @property
+    def any(self) -> bool:
+        return self.loss > 0 or self.duplicate > 0 or self.reorder > 0
+
+
 class MockNetFtServer:
     """A Net-F/T-compatible UDP server that streams wrenches from a callback (tests, mock hardware).
 
@@ -552,7 +579,9 @@ class MockNetFtServer:
 
     Fault injection for tests: ``pause()``/``resume()`` (silent, as if unplugged; requests are
     ignored while paused), ``skip(n)`` (the next record jumps ``n`` sequence numbers) and
-    ``send_raw(data)`` (an arbitrary datagram to the current client).
+    ``send_raw(data)`` (an arbitrary datagram to the current client), ``stall(seconds)`` (silent
+    for that long, then streaming again on its own, as a sensor that hangs), and ``network``
+    (``NetworkFaults``: seeded record loss, duplicates and reordering on the link).
     """
 
     def __init__(
@@ -564,6 +593,7 @@ class MockNetFtServer:
         port: int = 0,
         rate_hz: float = 1000.0,
         status_fn: Callable[[float], int] | None = None,
+        network: NetworkFaults | None = None,
     ):
         if not rate_hz > 0:
             raise ValueError(f"MockNetFtServer: rate_hz must be > 0, got {rate_hz}")
@@ -590,6 +620,12 @@ class MockNetFtServer:
         self.requests: deque[RdtRequest] = deque(maxlen=1000)
         self.bad_requests = 0
         self.callback_errors = 0
+        self.network = network or NetworkFaults()
+        self._net_rng = np.random.default_rng(self.network.seed)
+        self._held: bytes | None = None
+        self._stall_until = -math.inf
+        #: What the link did: records dropped, duplicated, reordered.
+        self.network_counts = {"lost": 0, "duplicated": 0, "reordered": 0}
 
     @property
     def address(self) -> tuple[str, int]:
@@ -625,6 +661,13 @@ class MockNetFtServer:
     def resume(self) -> None:
         with self._lock:
             self._paused = False
+
+    def stall(self, seconds: float) -> None:
+        """Sends nothing for ``seconds`` (s), then streams on by itself (a hung sensor)."""
+        if not (math.isfinite(seconds) and seconds >= 0):
+            raise ValueError(f"MockNetFtServer.stall: seconds must be >= 0, got {seconds}")
+        with self._lock:
+            self._stall_until = time.monotonic() + float(seconds)
 
     def skip(self, n: int) -> None:
         with self._lock:
@@ -695,6 +738,8 @@ class MockNetFtServer:
         with self._lock:
             if self._paused or self._client is None or self._remaining == 0:
                 return
+            if time.monotonic() < self._stall_until:
+                return
             self._seq = (self._seq + 1 + self._skip) % _SEQ_MOD
             self._skip = 0
             if self._remaining > 0:
@@ -706,9 +751,31 @@ class MockNetFtServer:
             status = int(self.status_fn(t)) if self.status_fn else 0
             record = RdtRecord(seq, self._ft_seq, status, tuple(int(c) for c in counts))
             packet = encode_record(record)
-            self._sock.sendto(packet, client)
+            for datagram in self._through_link(packet):
+                self._sock.sendto(datagram, client)
             self.records_sent += 1
         except OSError:
             pass
         except Exception:  # noqa: BLE001 - a failing callback must not kill the server thread
             self.callback_errors += 1
+
+    def _through_link(self, packet: bytes) -> list[bytes]:
+        """The datagrams the link delivers for one record (``network``): none, one, two, or the
+        one held back before it."""
+        net = self.network
+        if not net.any:
+            return [packet]
+        u = self._net_rng.random(3)
+        if u[0] < net.loss:
+            self.network_counts["lost"] += 1
+            return []
+        out = [packet, packet] if u[1] < net.duplicate else [packet]
+        if len(out) == 2:
+            self.network_counts["duplicated"] += 1
+        if self._held is not None:
+            out.append(self._held)  # the one held back arrives after this one
+            self._held = None
+        elif u[2] < net.reorder:
+            self.network_counts["reordered"] += 1
+            self._held, out = out[0], out[1:]
+        return out

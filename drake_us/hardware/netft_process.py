@@ -7,7 +7,8 @@ shows. ``ProcessNetFtServer`` runs the same ``MockNetFtServer`` in a child proce
 and takes the wrench from shared memory, so its 1 kHz stream keeps time whatever the parent does.
 
 Interface as ``MockNetFtServer`` where the mock station uses it: ``start()``, ``stop()``,
-``pause()``, ``resume()``, ``address``, plus ``update(wrench)`` (N, N·m, the sensor's own axes).
+``pause()``, ``resume()``, ``stall(seconds)``, ``address``, the ``network`` faults of the link, plus
+``update(wrench)`` (N, N·m, the sensor's own axes).
 """
 
 from __future__ import annotations
@@ -17,10 +18,11 @@ import time
 
 import numpy as np
 
-from drake_us.hardware.netft import CountsScale, MockNetFtServer
+from drake_us.hardware.netft import CountsScale, MockNetFtServer, NetworkFaults
 
 
-def _serve(scale, host, port, rate_hz, wrench, paused, stop, address_queue) -> None:
+def _serve(scale, host, port, rate_hz, wrench, paused, stop, address_queue, network=None,
+           stall=None) -> None:
     import os
     import signal
 
@@ -38,7 +40,7 @@ def _serve(scale, host, port, rate_hz, wrench, paused, stop, address_queue) -> N
 
     try:
         server = MockNetFtServer(current, CountsScale(*scale), host=host, port=port,
-                                 rate_hz=rate_hz)
+                                 rate_hz=rate_hz, network=network)
     except OSError as e:
         address_queue.put(("error", str(e)))
         return
@@ -50,6 +52,9 @@ def _serve(scale, host, port, rate_hz, wrench, paused, stop, address_queue) -> N
         if want != is_paused:
             (server.pause if want else server.resume)()
             is_paused = want
+        if stall is not None and stall.value > 0:
+            server.stall(float(stall.value))
+            stall.value = 0.0
     server.stop()
 
 
@@ -58,18 +63,21 @@ class ProcessNetFtServer:
     the in-process server when the port is taken); ``start`` is a no-op kept for the interface."""
 
     def __init__(self, scale=None, *, host: str = "127.0.0.1", port: int = 0,
-                 rate_hz: float = 1000.0, timeout_s: float = 60.0) -> None:
+                 rate_hz: float = 1000.0, timeout_s: float = 60.0,
+                 network: NetworkFaults | None = None) -> None:
 
         scale = scale or CountsScale()
         ctx = mp.get_context("spawn")
         self._wrench = ctx.Array("d", 6, lock=False)
         self._paused = ctx.Value("b", 0, lock=False)
+        self._stall = ctx.Value("d", 0.0, lock=False)
         self._stop = ctx.Event()
         q = ctx.Queue()
         self._proc = ctx.Process(
             target=_serve, name="ProcessNetFtServer", daemon=True,
             args=((scale.counts_per_force, scale.counts_per_torque), host, int(port),
-                  float(rate_hz), self._wrench, self._paused, self._stop, q),
+                  float(rate_hz), self._wrench, self._paused, self._stop, q, network,
+                  self._stall),
         )
         self._proc.start()
         end = time.monotonic() + timeout_s
@@ -102,6 +110,10 @@ class ProcessNetFtServer:
 
     def resume(self) -> None:
         self._paused.value = 0
+
+    def stall(self, seconds: float) -> None:
+        """Silent for ``seconds`` (s), then streaming on by itself (``MockNetFtServer.stall``)."""
+        self._stall.value = float(seconds)
 
     def stop(self) -> None:
         self._stop.set()

@@ -37,7 +37,7 @@ from drake_us.hardware.config import HardwareConfigError, make_mounting
 from drake_us.hardware.gravity import FtCalibration
 from drake_us.hardware.lcm_relay import LcmValidatingRelay, check_iiwa_command
 from drake_us.hardware.mock_systems import MjpegMockSystem, NetFtMockSystem
-from drake_us.hardware.netft import CountsScale
+from drake_us.hardware.netft import CountsScale, NetworkFaults
 from drake_us.hardware.netft_process import ProcessNetFtServer
 from drake_us.hardware.network import NetworkError, check_station_lcm
 from drake_us.hardware.video import CropRect
@@ -89,7 +89,8 @@ class MockHardware:
 
 
 def BuildMockHardware(scenario, *, calibration: FtCalibration | None = None, patient=None,
-                      renderer=None, ft_process: bool = True) -> MockHardware:
+                      renderer=None, ft_process: bool = True,
+                      network: NetworkFaults | None = None) -> MockHardware:
     """The simulated station wrapped in the device-side protocols (module docstring).
 
     Args:
@@ -100,6 +101,8 @@ def BuildMockHardware(scenario, *, calibration: FtCalibration | None = None, pat
       patient, renderer: passed to ``MakeScanStation``.
       ft_process: serve the Net F/T from a child process (``ProcessNetFtServer``); False: from a
         thread of this process (``MockNetFtServer``).
+      network: faults of the Net F/T link (``NetworkFaults``: seeded record loss, duplicates,
+        reordering); stalls: ``mock.netft.server.stall(seconds)``.
     """
 
 
@@ -160,10 +163,11 @@ def BuildMockHardware(scenario, *, calibration: FtCalibration | None = None, pat
     scale = CountsScale(n.counts_per_force, n.counts_per_torque)
     # The sensor streams from its own process (as the real one from its own hardware): an
     # in-process thread would share the interpreter with the simulation and stream in bursts.
-    server = ProcessNetFtServer(scale, host=ft_host, port=n.port) if ft_process else None
+    server = ProcessNetFtServer(scale, host=ft_host, port=n.port, network=network) \
+        if ft_process else None
     netft = builder.AddNamedSystem("netft_mock", NetFtMockSystem(
         calibration, mounting, scale, host=ft_host, port=n.port,
-        update_rate_hz=scenario.ft_sensor.rate_hz, server=server))
+        update_rate_hz=scenario.ft_sensor.rate_hz, server=server, network=network))
     sensor_pose = builder.AddNamedSystem("sensor_pose", RelativeFramePose(
         plant, plant.world_frame(), plant.GetJointByName("ft_sensor_weld").frame_on_child()))
     builder.Connect(station.GetOutputPort("plant.body_poses"),
