@@ -250,6 +250,7 @@ class HybridForceOrientationMpc:
         self._f_pred_next: float | None = None
         self._dist_rate = 0.0
         self._rise_rate = 0.0
+        self._f_held = 0.0
         self._fz_hist: FloatArray | None = None
 
     # ------------------------------------------------------------------ state
@@ -264,6 +265,7 @@ class HybridForceOrientationMpc:
         self._f_pred_next = None
         self._dist_rate = 0.0
         self._rise_rate = 0.0
+        self._f_held = 0.0
         self._fz_hist = None
         self.estimator.reset()
 
@@ -275,7 +277,7 @@ class HybridForceOrientationMpc:
     @property
     def state_size(self) -> int:
         """Length of ``get_state()``."""
-        return 4 + 8 + 4 + _RISE_WINDOW + 1 + 2 * (self.n + 1) + (self._nx + 2) + 20
+        return 4 + 8 + 5 + _RISE_WINDOW + 1 + 2 * (self.n + 1) + (self._nx + 2) + 20
 
     def get_state(self) -> FloatArray:
         """Everything ``step`` carries between ticks, as one finite vector (for a Drake context):
@@ -294,7 +296,7 @@ class HybridForceOrientationMpc:
                 opt(None if ax is None else np.concatenate([ax[0], ax[1]]), 6),
                 [self._axial_d],
                 opt(self._f_pred_next, 1),
-                [self._dist_rate, self._rise_rate],
+                [self._dist_rate, self._rise_rate, self._f_held],
                 opt(self._fz_hist, _RISE_WINDOW),
                 opt(self._last_q_cmd, self.n),
                 opt(self.q_nominal, self.n),
@@ -328,7 +330,8 @@ class HybridForceOrientationMpc:
         self._f_pred_next = None if f is None else float(f[0])
         self._dist_rate = float(a[i])
         self._rise_rate = float(a[i + 1])
-        i += 2
+        self._f_held = float(a[i + 2])
+        i += 3
         self._fz_hist = take(_RISE_WINDOW)
         self._last_q_cmd = take(self.n)
         self.q_nominal = take(self.n)
@@ -451,6 +454,8 @@ class HybridForceOrientationMpc:
             rise = 0.0
         decay = np.exp(-self.period / c.safety_rate_hold_s) if c.safety_rate_hold_s > 0 else 0.0
         self._rise_rate = max(rise, decay * self._rise_rate)
+        # While a rise is held, so is the force it raised: the retreat's own readings are low.
+        self._f_held = max(fz, decay * self._f_held) if self._rise_rate > 0 else fz
 
         cap = self.force_cap
         fz_used = float(np.clip(fz_target, 0.0, cap))
@@ -514,12 +519,14 @@ class HybridForceOrientationMpc:
         #
         # Safety (docs/reliability.md): the bound's stiffness is never below
         # ``constraint_stiffness_floor`` (a low estimate would let the plan push in); the rise
-        # rate (the patient moving in) counts in the bound only, never the cost. When the bound
-        # demands a retreat within the horizon ("retreat mode"): no interval may move in, the
-        # required retreat is spread linearly over the horizon (a plan cannot put it off to later
-        # knots), the bound uses the plain estimate k̂ (a smaller k asks for more retreat), and
-        # the probe may back out at up to ``max_retreat_speed``.
-        f_now = f_spring
+        # rate (the patient moving in) counts in the bound only, never the cost, and while it is
+        # held the bound starts from the force held with it (the retreat's readings are low:
+        # the probe's inertia loads the sensor). When the bound demands a retreat within the
+        # horizon ("retreat mode"): no interval may move in, the required retreat is spread
+        # linearly over the horizon (a plan cannot put it off to its later knots), the bound
+        # uses the plain estimate k̂ (a smaller k asks for more retreat), and the probe may back
+        # out at up to ``max_retreat_speed``.
+        f_now = max(f_spring, self._f_held) if self._rise_rate > 0 else f_spring
         pending = max(0.0, min(float(a @ (base - q)), c.max_position_lag * d_dot))
         f_rise = np.maximum(np.maximum(f_dist, 0.0), self._rise_rate * self.t) + k_in * pending
         room = cap - f_now - f_rise
