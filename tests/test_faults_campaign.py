@@ -19,6 +19,8 @@ from drake_us.faults.campaign import (
     run_campaign,
     run_one,
     run_scenario,
+    spec_placement,
+    spec_scenario,
 )
 from drake_us.faults.detection import documented_latency_s, phase_at, score_faults
 from drake_us.station import load_scenario
@@ -39,10 +41,27 @@ def test_runs_are_drawn_from_seed_and_index_alone():
         assert starts == sorted(starts) and all(1.0 <= s <= 8.5 for s in starts)
 
 
+def test_runs_start_from_seeded_reachable_placements():
+    specs = draw_runs(CampaignOptions(runs=3, seed=3))
+    assert [s.placement_case for s in specs] == [1, 2, 3]
+    placement, redraws = spec_placement(specs[1])
+    assert (placement.index, placement.attempt) == (2, redraws)
+    assert not placement.is_nominal and abs(placement.yaw_rad) <= 1.05
+    assert spec_placement(specs[1]) == (placement, redraws)  # deterministic
+    scenario = spec_scenario(specs[1], placement)
+    assert scenario.placement.yaw_rad == pytest.approx(placement.yaw_rad)
+    assert scenario.placement.offset_x_m == pytest.approx(placement.offset_x_m)
+    nominal = draw_runs(CampaignOptions(runs=2, seed=3, placements="nominal"))
+    assert all(s.placement_case == 0 for s in nominal)
+    assert spec_placement(nominal[1])[0].is_nominal
+    assert [s.faults for s in nominal] == [s.faults for s in specs[:2]]
+
+
 @pytest.mark.parametrize("change,message", [
     ({"runs": 0}, "--runs"), ({"kinds": ["nope"]}, "--kinds: unknown nope"),
     ({"max_faults": 0}, "--max-faults"), ({"volunteers": [25]}, "--volunteers"),
     ({"workers": 0}, "--workers"), ({"model_dir": "/nonexistent/model"}, "--model"),
+    ({"placements": "everywhere"}, "--placements"),
 ])
 def test_bad_options_get_one_line(change, message):
     with pytest.raises(CampaignError, match=message):
@@ -151,3 +170,20 @@ def test_regression_campaign_seed_0_run_0_cough_while_aligning():
     m = run_scenario(s)
     assert not m["violation"], m["max_true_force_N"]
     assert m["max_true_force_N"] > 10.0
+
+
+def test_regression_lost_arm_commands_resume_without_a_jump():
+    """Campaign finding (seed 0 with placements, run 13: volunteer 17, placement case 14): the
+    arm kept its last command for 0.3 s while the controller planned on from a command leading
+    the stopped arm by up to 0.05 rad per joint; when commands resumed the arm jumped by the
+    whole lead, tilting and pressing the face in: 48.2 N (run 14: 67.2 N). The lead's
+    face-pressing part is now bounded (2 mm inward, 0.02 rad of tilt): 7.6 N."""
+    s = load_scenario("faults", overrides=[
+        "volunteer=17", "random_seed=1773301584",
+        "placement.yaw_rad=0.11426471129822742", "placement.tilt_rad=-0.14225662297074018",
+        "placement.rock_rad=0.14562562845630958", "placement.offset_x_m=-0.0013255171616639097",
+        "placement.offset_s_m=-0.010992001178233693",
+        "controller.supervisor.scan_duration=3.0",
+        "faults=[{kind: arm_command_lost, start_s: 4.192}]"])
+    m = run_scenario(s)
+    assert not m["violation"] and m["max_true_force_N"] < 15.0, m["max_true_force_N"]

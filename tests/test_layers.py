@@ -86,7 +86,7 @@ def test_no_upward_import(path, name, tree):
         elif LAYERS[theirs] == LAYERS[mine]:
             # Packages on one floor import each other only in the documented direction.
             allowed = {("skills", "demos"), ("hardware", "control"), ("arm", "control"),
-                       ("examination", "scan")}
+                       ("examination", "scan"), ("faults", "examination")}
             if (mine, theirs) not in allowed:
                 bad.append(f"{path.name}:{node.lineno} {name} -> {mod} (sideways)")
     assert not bad, "upward imports:\n" + "\n".join(bad)

@@ -60,6 +60,9 @@ def register(subparsers) -> None:
     p.add_argument("--max-faults", type=int, default=3, help="faults per run at most (3)")
     p.add_argument("--volunteers", type=_volunteers, default=list(range(1, 25)),
                    help="volunteer ids to draw from (1-24)")
+    p.add_argument("--placements", choices=("random", "nominal"), default="random",
+                   help="start placements: random (run i from placement case i+1 of the "
+                        "examination benchmark, drawn from the seed; default) or nominal")
     p.add_argument("--replay", default=None, metavar="SCENARIO_YAML",
                    help="run one scenario (a reproducer from violations/) and print its "
                         "figures instead of a campaign")
@@ -99,7 +102,7 @@ def _run(args) -> int:
         runs=args.runs, seed=args.seed, workers=args.workers, out_dir=args.out,
         scenario=args.scenario, scenario_text=args.scenario_text, overrides=args.overrides,
         model_dir=args.model, max_faults=args.max_faults, volunteers=args.volunteers,
-        progress=not args.quiet,
+        placements=args.placements, progress=not args.quiet,
         **({"kinds": kinds} if kinds else {}))
     parts = [f"--runs {args.runs}", f"--seed {args.seed}"]
     parts += [f"--workers {args.workers}"] if args.workers else []
@@ -107,6 +110,7 @@ def _run(args) -> int:
     parts += [f"--scenario {shlex.quote(args.scenario)}"] if args.scenario != "faults" else []
     parts += [f"--set {shlex.quote(o)}" for o in args.overrides]
     parts += [f"--kinds {args.kinds}"] if args.kinds else []
+    parts += ["--placements nominal"] if args.placements == "nominal" else []
     parts += [f"--model {shlex.quote(args.model)}"] if args.model else []
     command = "drake-us faults " + " ".join(parts)
     try:

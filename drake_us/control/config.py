@@ -136,6 +136,12 @@ class MpcConfig:
     #: measured position by at most ``max_command_lead`` (rad per joint).
     integrate_commands: bool = True
     max_command_lead: float = 0.05
+    #: Of that lead, the part that presses the face into the skin when the arm catches up is
+    #: bounded: inward along the probe axis at most ``max_axial_lead`` (m) and tilting the face
+    #: (about x_P, y_P) at most ``max_tilt_lead`` (rad); the joint lead is scaled down to meet
+    #: both. An arm that stops following (lost commands) then resumes with a bounded jump.
+    max_axial_lead: float = 0.002
+    max_tilt_lead: float = 0.02
     #: The force constraint counts the commanded-but-not-yet-reached motion into the patient
     #: (the command's lead along the probe axis, as far as the measured inward speed explains it
     #: over at most this time, s): a lagging position loop otherwise overshoots the cap on stiff
@@ -178,7 +184,8 @@ class MpcConfig:
         ]  # fmt: skip
         bad = [n for n in positive if not (np.isfinite(getattr(self, n)) and getattr(self, n) > 0)]
         nonneg = (
-            "w_smooth", "w_posture", "joint_limit_margin", "max_command_lead", "max_position_lag"
+            "w_smooth", "w_posture", "joint_limit_margin", "max_command_lead", "max_position_lag",
+            "max_axial_lead", "max_tilt_lead"
         )  # fmt: skip
         bad += [n for n in nonneg if getattr(self, n) < 0]
         if self.horizon_steps < 1:

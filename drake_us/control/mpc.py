@@ -398,11 +398,6 @@ class HybridForceOrientationMpc:
 
         # The plan starts from the last command (when it leads the measurement by no more than
         # max_command_lead) and the increments X_k are applied to it.
-        base = q
-        if c.integrate_commands and self._last_q_cmd is not None:
-            base = q + np.clip(self._last_q_cmd - q, -c.max_command_lead, c.max_command_lead)
-        X_SB = self.probe_pose_S(base)  # commanded probe pose: drives the stiffness regressor
-        p_SB, n_SB = X_SB.translation(), X_SB.rotation().matrix()[:, 2]
         X_SP = self.probe_pose_S(q)
         R_SP = X_SP.rotation().matrix()
         p_SP = X_SP.translation()
@@ -415,6 +410,20 @@ class HybridForceOrientationMpc:
         nrm, tx, ty = R_SP[:, 2], R_SP[:, 0], R_SP[:, 1]
         a = nrm @ Jv  # probe-axis speed per joint velocity (m/rad)
         Tt = np.stack([tx, ty]) @ Jv
+        base = q
+        if c.integrate_commands and self._last_q_cmd is not None:
+            lead = np.clip(self._last_q_cmd - q, -c.max_command_lead, c.max_command_lead)
+            # The part of the lead that presses the face into the skin when the arm catches up
+            # (inward along the axis, tilt about x_P/y_P) is bounded: an arm that stopped
+            # following (lost commands) would otherwise jump by the whole lead when it resumes
+            # (docs/reliability.md). Yaw about the beam and slides are not bounded by this.
+            axial = float(a @ lead)
+            tilt = float(np.linalg.norm(np.stack([tx, ty]) @ (Jw @ lead)))
+            scale = min(1.0, c.max_axial_lead / axial if axial > c.max_axial_lead else 1.0,
+                        c.max_tilt_lead / tilt if tilt > c.max_tilt_lead else 1.0)
+            base = q + scale * lead
+        X_SB = self.probe_pose_S(base)  # commanded probe pose: drives the stiffness regressor
+        p_SB, n_SB = X_SB.translation(), X_SB.rotation().matrix()[:, 2]
 
         # Contact estimate from this tick's sample. d: the commanded probe face's accumulated
         # displacement along its own axis (m). Rotating about the face centre leaves it

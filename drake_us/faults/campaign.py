@@ -11,7 +11,11 @@ figures as a JSON-able dict. ``run_campaign(options)`` fans the runs out over wo
 TRUE contact force exceeded the limit, a reproducer ``violations/run_NNN.yaml`` (the run's whole
 scenario, faults included: ``drake-us faults --replay violations/run_NNN.yaml``).
 
-Placements: the nominal (vertical start pose at the scan site) for every run.
+Placements: with ``placements="random"`` (the default) run *i* starts from placement case
+``i + 1`` of the examination benchmark's distribution (``drake_us.examination.placements``: yaw
+±60°, tilt and rock ±12°, contact point within 20 mm of the scan site) drawn from the campaign
+seed, the first candidate the arm reaches (IK, counted in ``placement_redraws``); with
+``"nominal"`` every run starts from the station's vertical start pose at the scan site.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ import yaml
 
 from drake_us.control.faults import FAULT_KINDS
 from drake_us.engine import map_tasks
+from drake_us.examination.placements import Reachability, sample_placement
 from drake_us.faults.detection import DETECTION
 from drake_us.faults.run import build_fault_diagram, fault_run_metrics, simulate_fault_run
 from drake_us.station import ScenarioError, dump_scenario, load_scenario
@@ -45,6 +50,12 @@ DEFAULT_KINDS = tuple(FAULT_KINDS)
 #: alignment, early enough to act before the scan ends (faults.yaml: contact ~0.3 s, align
 #: 1.5 s, scan 8 s).
 DEFAULT_START_WINDOW = (1.0, 8.5)
+
+
+#: Placement modes of a campaign.
+PLACEMENTS = ("random", "nominal")
+#: Candidates of one placement case tried before the run fails (unreachable poses).
+MAX_PLACEMENT_ATTEMPTS = 20
 
 
 class CampaignError(ValueError):
@@ -70,6 +81,8 @@ class CampaignOptions:
     max_faults: int = 3
     volunteers: list[int] = field(default_factory=lambda: list(range(1, 25)))
     start_window_s: tuple[float, float] = DEFAULT_START_WINDOW
+    #: "random": each run from its own seeded placement (module docstring); "nominal".
+    placements: str = "random"
     progress: bool = True
 
 
@@ -85,6 +98,9 @@ class RunSpec:
     scenario_text: str
     overrides: tuple[str, ...]
     model_dir: str | None
+    #: Placement case of the examination benchmark's distribution (0: nominal), its seed.
+    placement_case: int = 0
+    placement_seed: int = 0
 
 
 def check_options(o: CampaignOptions) -> None:
@@ -105,6 +121,9 @@ def check_options(o: CampaignOptions) -> None:
     a, b = o.start_window_s
     if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b):
         raise CampaignError(f"start window must be 0 <= start < end, got {o.start_window_s}")
+    if o.placements not in PLACEMENTS:
+        raise CampaignError(f"--placements must be one of {', '.join(PLACEMENTS)}, got "
+                            f"{o.placements!r}")
     if o.model_dir is not None and not Path(o.model_dir).is_dir():
         raise CampaignError(f"--model {o.model_dir}: no such model directory")
 
@@ -126,15 +145,37 @@ def draw_runs(o: CampaignOptions) -> list[RunSpec]:
         starts = np.sort(rng.uniform(*o.start_window_s, size=n))
         faults = tuple({"kind": kinds[int(k)], "start_s": round(float(s), 3)}
                        for k, s in zip(chosen, starts, strict=True))
+        case = i + 1 if o.placements == "random" else 0
         out.append(RunSpec(i, run_seed(o.seed, i), volunteer, faults, o.scenario,
-                           o.scenario_text, tuple(o.overrides), o.model_dir))
+                           o.scenario_text, tuple(o.overrides), o.model_dir, case, o.seed))
     return out
 
 
-def spec_scenario(spec: RunSpec):
-    """The run's scenario: the campaign's, with the run's volunteer, seed and faults."""
+@functools.lru_cache(maxsize=32)
+def _reachability(volunteer: int) -> Reachability:
+    return Reachability(volunteer)
+
+
+def spec_placement(spec: RunSpec):
+    """(placement, redraws): the run's placement, the first candidate of its case the arm
+    reaches (``Reachability.solve``; deterministic, so workers and this process agree)."""
+    if spec.placement_case == 0:
+        return sample_placement(spec.placement_seed, 0), 0
+    reach = _reachability(spec.volunteer)
+    for attempt in range(MAX_PLACEMENT_ATTEMPTS):
+        placement = sample_placement(spec.placement_seed, spec.placement_case, attempt)
+        if reach.solve(placement)[1]:
+            return placement, attempt
+    raise CampaignError(f"run {spec.index}: volunteer {spec.volunteer}, placement case "
+                        f"{spec.placement_case} unreachable in {MAX_PLACEMENT_ATTEMPTS} candidates")
+
+
+def spec_scenario(spec: RunSpec, placement=None):
+    """The run's scenario: the campaign's, with the run's volunteer, seed, faults and
+    ``placement`` (a ``Placement``; None: the scenario's own)."""
     overrides = [*spec.overrides, f"volunteer={spec.volunteer}", f"random_seed={spec.seed}",
-                 "faults=" + yaml.safe_dump(list(spec.faults), default_flow_style=True).strip()]
+                 "faults=" + yaml.safe_dump(list(spec.faults), default_flow_style=True).strip(),
+                 *(placement.overrides() if placement is not None else [])]
     if spec.model_dir is not None:
         overrides.append(f"skill.model={json.dumps(str(spec.model_dir))}")
     return load_scenario(spec.scenario, scenario_text=spec.scenario_text, overrides=overrides)
@@ -154,10 +195,12 @@ def run_scenario(scenario) -> dict:
 
 def run_one(spec: RunSpec) -> dict:
     """One campaign run: its spec, figures and scenario YAML (module-level: worker-callable)."""
-    scenario = spec_scenario(spec)
+    placement, redraws = spec_placement(spec)
+    scenario = spec_scenario(spec, placement)
     m = run_scenario(scenario)
     return {"index": spec.index, "seed": spec.seed, "volunteer": spec.volunteer,
-            "fault_kinds": [f["kind"] for f in spec.faults], **m,
+            "fault_kinds": [f["kind"] for f in spec.faults],
+            "placement": placement.as_dict(), "placement_redraws": redraws, **m,
             "scenario_yaml": dump_scenario(scenario)}
 
 
