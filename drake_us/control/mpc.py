@@ -250,6 +250,7 @@ class HybridForceOrientationMpc:
         self._f_pred_next: float | None = None
         self._dist_rate = 0.0
         self._rise_rate = 0.0
+        self._f_held = 0.0
         self._fz_hist: FloatArray | None = None
 
     # ------------------------------------------------------------------ state
@@ -264,6 +265,7 @@ class HybridForceOrientationMpc:
         self._f_pred_next = None
         self._dist_rate = 0.0
         self._rise_rate = 0.0
+        self._f_held = 0.0
         self._fz_hist = None
         self.estimator.reset()
 
@@ -275,7 +277,7 @@ class HybridForceOrientationMpc:
     @property
     def state_size(self) -> int:
         """Length of ``get_state()``."""
-        return 4 + 8 + 4 + _RISE_WINDOW + 1 + 2 * (self.n + 1) + (self._nx + 2) + 20
+        return 4 + 8 + 5 + _RISE_WINDOW + 1 + 2 * (self.n + 1) + (self._nx + 2) + 20
 
     def get_state(self) -> FloatArray:
         """Everything ``step`` carries between ticks, as one finite vector (for a Drake context):
@@ -294,7 +296,7 @@ class HybridForceOrientationMpc:
                 opt(None if ax is None else np.concatenate([ax[0], ax[1]]), 6),
                 [self._axial_d],
                 opt(self._f_pred_next, 1),
-                [self._dist_rate, self._rise_rate],
+                [self._dist_rate, self._rise_rate, self._f_held],
                 opt(self._fz_hist, _RISE_WINDOW),
                 opt(self._last_q_cmd, self.n),
                 opt(self.q_nominal, self.n),
@@ -328,7 +330,8 @@ class HybridForceOrientationMpc:
         self._f_pred_next = None if f is None else float(f[0])
         self._dist_rate = float(a[i])
         self._rise_rate = float(a[i + 1])
-        i += 2
+        self._f_held = float(a[i + 2])
+        i += 3
         self._fz_hist = take(_RISE_WINDOW)
         self._last_q_cmd = take(self.n)
         self.q_nominal = take(self.n)
@@ -395,11 +398,6 @@ class HybridForceOrientationMpc:
 
         # The plan starts from the last command (when it leads the measurement by no more than
         # max_command_lead) and the increments X_k are applied to it.
-        base = q
-        if c.integrate_commands and self._last_q_cmd is not None:
-            base = q + np.clip(self._last_q_cmd - q, -c.max_command_lead, c.max_command_lead)
-        X_SB = self.probe_pose_S(base)  # commanded probe pose: drives the stiffness regressor
-        p_SB, n_SB = X_SB.translation(), X_SB.rotation().matrix()[:, 2]
         X_SP = self.probe_pose_S(q)
         R_SP = X_SP.rotation().matrix()
         p_SP = X_SP.translation()
@@ -412,6 +410,20 @@ class HybridForceOrientationMpc:
         nrm, tx, ty = R_SP[:, 2], R_SP[:, 0], R_SP[:, 1]
         a = nrm @ Jv  # probe-axis speed per joint velocity (m/rad)
         Tt = np.stack([tx, ty]) @ Jv
+        base = q
+        if c.integrate_commands and self._last_q_cmd is not None:
+            lead = np.clip(self._last_q_cmd - q, -c.max_command_lead, c.max_command_lead)
+            # The part of the lead that presses the face into the skin when the arm catches up
+            # (inward along the axis, tilt about x_P/y_P) is bounded: an arm that stopped
+            # following (lost commands) would otherwise jump by the whole lead when it resumes
+            # (docs/reliability.md). Yaw about the beam and slides are not bounded by this.
+            axial = float(a @ lead)
+            tilt = float(np.linalg.norm(np.stack([tx, ty]) @ (Jw @ lead)))
+            scale = min(1.0, c.max_axial_lead / axial if axial > c.max_axial_lead else 1.0,
+                        c.max_tilt_lead / tilt if tilt > c.max_tilt_lead else 1.0)
+            base = q + scale * lead
+        X_SB = self.probe_pose_S(base)  # commanded probe pose: drives the stiffness regressor
+        p_SB, n_SB = X_SB.translation(), X_SB.rotation().matrix()[:, 2]
 
         # Contact estimate from this tick's sample. d: the commanded probe face's accumulated
         # displacement along its own axis (m). Rotating about the face centre leaves it
@@ -451,6 +463,8 @@ class HybridForceOrientationMpc:
             rise = 0.0
         decay = np.exp(-self.period / c.safety_rate_hold_s) if c.safety_rate_hold_s > 0 else 0.0
         self._rise_rate = max(rise, decay * self._rise_rate)
+        # While a rise is held, so is the force it raised: the retreat's own readings are low.
+        self._f_held = max(fz, decay * self._f_held) if self._rise_rate > 0 else fz
 
         cap = self.force_cap
         fz_used = float(np.clip(fz_target, 0.0, cap))
@@ -514,12 +528,14 @@ class HybridForceOrientationMpc:
         #
         # Safety (docs/reliability.md): the bound's stiffness is never below
         # ``constraint_stiffness_floor`` (a low estimate would let the plan push in); the rise
-        # rate (the patient moving in) counts in the bound only, never the cost. When the bound
-        # demands a retreat within the horizon ("retreat mode"): no interval may move in, the
-        # required retreat is spread linearly over the horizon (a plan cannot put it off to later
-        # knots), the bound uses the plain estimate k̂ (a smaller k asks for more retreat), and
-        # the probe may back out at up to ``max_retreat_speed``.
-        f_now = f_spring
+        # rate (the patient moving in) counts in the bound only, never the cost, and while it is
+        # held the bound starts from the force held with it (the retreat's readings are low:
+        # the probe's inertia loads the sensor). When the bound demands a retreat within the
+        # horizon ("retreat mode"): no interval may move in, the required retreat is spread
+        # linearly over the horizon (a plan cannot put it off to its later knots), the bound
+        # uses the plain estimate k̂ (a smaller k asks for more retreat), and the probe may back
+        # out at up to ``max_retreat_speed``.
+        f_now = max(f_spring, self._f_held) if self._rise_rate > 0 else f_spring
         pending = max(0.0, min(float(a @ (base - q)), c.max_position_lag * d_dot))
         f_rise = np.maximum(np.maximum(f_dist, 0.0), self._rise_rate * self.t) + k_in * pending
         room = cap - f_now - f_rise
