@@ -177,7 +177,7 @@ def test_regression_lost_arm_commands_resume_without_a_jump():
     arm kept its last command for 0.3 s while the controller planned on from a command leading
     the stopped arm by up to 0.05 rad per joint; when commands resumed the arm jumped by the
     whole lead, tilting and pressing the face in: 48.2 N (run 14: 67.2 N). The lead's
-    face-pressing part is now bounded (2 mm inward, 0.02 rad of tilt): 7.6 N."""
+    face-pressing part is now bounded (4 mm inward, 0.02 rad of tilt): 7.6 N."""
     s = load_scenario("faults", overrides=[
         "volunteer=17", "random_seed=1773301584",
         "placement.yaw_rad=0.11426471129822742", "placement.tilt_rad=-0.14225662297074018",
@@ -187,3 +187,19 @@ def test_regression_lost_arm_commands_resume_without_a_jump():
         "faults=[{kind: arm_command_lost, start_s: 4.192}]"])
     m = run_scenario(s)
     assert not m["violation"] and m["max_true_force_N"] < 15.0, m["max_true_force_N"]
+
+
+def test_regression_cough_while_aligning_from_a_tilted_placement():
+    """Campaign finding (seed 0 with placements, run 0: volunteer 21, placement case 1, yaw 47°,
+    rock 7°, 18 mm cranial): 25.01 N. The retreat started one tick after the cough but only as
+    fast as the readings asked, and they read 4–16 N against a true 17–25 N while the probe
+    accelerated out. In retreat mode with a force rise held, the probe now follows the patient
+    out at the speed the rise implies (rate / k̂): 17.4 N in the full run."""
+    from drake_us.examination.placements import sample_placement
+
+    s = load_scenario("faults", overrides=[
+        "volunteer=21", "random_seed=1910792743", "controller.supervisor.scan_duration=0.5",
+        *sample_placement(0, 1).overrides(), "faults=[{kind: patient_jolt, start_s: 1.307}]"])
+    m = run_scenario(s)
+    assert not m["violation"] and m["max_true_force_N"] < 22.0, m["max_true_force_N"]
+    assert m["max_true_force_N"] > 10.0  # the cough did press

@@ -140,7 +140,7 @@ class MpcConfig:
     #: bounded: inward along the probe axis at most ``max_axial_lead`` (m) and tilting the face
     #: (about x_P, y_P) at most ``max_tilt_lead`` (rad); the joint lead is scaled down to meet
     #: both. An arm that stops following (lost commands) then resumes with a bounded jump.
-    max_axial_lead: float = 0.002
+    max_axial_lead: float = 0.004
     max_tilt_lead: float = 0.02
     #: The force constraint counts the commanded-but-not-yet-reached motion into the patient
     #: (the command's lead along the probe axis, as far as the measured inward speed explains it

@@ -544,6 +544,11 @@ class HybridForceOrientationMpc:
             v_out = max(vn_max, c.max_retreat_speed)
             vn_in, k_row = 0.0, max(k_hat, 1e-6)
             lb[3 * N : 4 * N] = -v_out
+            if self._rise_rate > 0.0:
+                # The patient is moving in: follow it out at the speed its force rise implies
+                # (rate / k̂, at most 80 % of the retreat speed), not only as far as the
+                # readings ask — they read low while the probe accelerates out.
+                vn_in = -min(0.8 * v_out, self._rise_rate / k_row)
             room = np.maximum(np.minimum(room, room[-1] * self.t / self.t[-1]),
                               -0.8 * k_row * v_out * self.t)
         A[4 * N :, : self._nx] = _kron(k_row * eye_N + b_hat * Dh, a)
