@@ -44,11 +44,8 @@ def test_best_of_n_beats_random_candidates_and_comes_from_the_pool(fitted):
     rnd = mc.pool_[np.random.default_rng(2).integers(0, len(mc.pool_), 200)]
     err = np.abs(w[:, 6] - Wt[:, 6]).mean()
     assert err < 0.5 * np.abs(rnd[:, 6] - Wt[:, 6]).mean()
-    # The returned candidate is the best of its draw: its ranking score (MLP + prior) agrees.
-    where = {tuple(r): i for i, r in enumerate(mc.pool_)}
-    prior = mc.pool_log_prior_[[where[tuple(r)] for r in w]]
-    np.testing.assert_allclose(score, mc.score(Vt, w[:, None, :])[:, 0]
-                               + mc.prior_weight * prior, rtol=1e-9)
+    # The returned candidate is the best of its draw: re-scoring agrees (prior off).
+    np.testing.assert_allclose(score, mc.score(Vt, w[:, None, :])[:, 0], rtol=1e-9)
 
 
 def test_n_range_and_determinism(fitted):
@@ -112,12 +109,16 @@ def test_infonce_with_the_pool_prior_does_not_get_worse_with_more_samples():
     np.testing.assert_allclose(s, raw.score(V[1200:1210], w[:, None, :])[:, 0], rtol=1e-9)
 
 
-def test_models_without_a_stored_prior_fit_the_same_one_at_load(fitted):
+def test_the_prior_is_fitted_only_when_used_and_the_same_at_load(fitted):
     mc, V, _ = fitted
-    arrays = mc.get_params_arrays()
-    del arrays["pool_log_prior"]
-    old = McBaseline.from_arrays(mc.settings(), arrays)
-    np.testing.assert_allclose(old.pool_log_prior_, mc.pool_log_prior_, rtol=1e-6, atol=1e-6)
+    assert mc.pool_log_prior_ is None and "pool_log_prior" not in mc.get_params_arrays()
+    on = McBaseline.from_arrays({**mc.settings(), "prior_weight": 1.0}, mc.get_params_arrays())
+    assert on.pool_log_prior_ is None  # not fitted at load (start-up)
+    on.predict(V[:2], 8, np.random.default_rng(0))
+    ref = on.pool_log_prior_
+    assert ref.shape == (len(mc.pool_),)
+    again = McBaseline.from_arrays(on.settings(), on.get_params_arrays())
+    np.testing.assert_array_equal(again.pool_log_prior_, ref)  # stored once fitted
     with pytest.raises(PolicyError, match="prior_weight"):
         McBaseline(prior_weight=-1.0)
 

@@ -161,7 +161,7 @@ class McBaseline:
                           for lin in net if isinstance(lin, nn.Linear)], V.shape[1])
         pool = np.linspace(0, n - 1, min(n, self.max_pool)).astype(np.int64)
         self.pool_ = W[pool]
-        self.pool_log_prior_ = self._pool_log_prior()
+        self.pool_log_prior_ = self._pool_log_prior() if self.prior_weight > 0 else None
         self._fitted = True
         return self
 
@@ -225,8 +225,9 @@ class McBaseline:
         self._check_fitted()
         out = {"v_mean": self.v_mean_, "v_scale": self.v_scale_, "w_mean": self.w_mean_,
                "w_scale": self.w_scale_, "pool": self.pool_,
-               "pool_log_prior": self.pool_log_prior_,
                "v_dim": np.array(self.v_dim_, dtype=np.int64)}
+        if self.pool_log_prior_ is not None:
+            out["pool_log_prior"] = self.pool_log_prior_
         for i, (W, b) in enumerate(self.layers_):
             out[f"layer{i}_weight"] = W
             out[f"layer{i}_bias"] = b
@@ -269,8 +270,8 @@ class McBaseline:
             mc.pool_log_prior_ = np.asarray(arrays["pool_log_prior"], np.float64)
             if mc.pool_log_prior_.shape != (len(mc.pool_),):
                 raise PolicyError(f"MC arrays: pool_log_prior must have shape ({len(mc.pool_)},)")
-        else:  # a model saved before the prior existed: the same density, fitted now
-            mc.pool_log_prior_ = mc._pool_log_prior()
+        else:  # saved without it (prior off, or before the option): fitted when first needed
+            mc.pool_log_prior_ = None
         mc._set_arrays(layers, v_dim)
         mc._fitted = True
         return mc
@@ -312,6 +313,8 @@ class McBaseline:
         cand = self.pool_[idx]  # [B, N, 10]
         s = self.score(V, cand)
         if self.objective == "infonce" and self.prior_weight > 0:
+            if self.pool_log_prior_ is None:
+                self.pool_log_prior_ = self._pool_log_prior()
             s = s + self.prior_weight * self.pool_log_prior_[idx]  # -> log p(w|v) + const
         best = np.argmax(s, axis=1)
         rows = np.arange(V.shape[0])
