@@ -19,6 +19,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from drake_us.cli import CliError
+from drake_us.cli.args import float_list, int_list
 from drake_us.demos.dataset import DatasetError
 from drake_us.evaluation import EvaluationError, run_evaluation
 from drake_us.evaluation.run import make_quick_dataset
@@ -38,26 +39,6 @@ DOCS_MODELS = Path("runs/eval-models")
 def default_models_dir(out: Path) -> Path:
     """OUT/models, unless OUT lies inside a ``docs`` directory: then runs/eval-models."""
     return DOCS_MODELS if "docs" in out.resolve().parts else out / "models"
-
-
-def _ints(s: str) -> tuple[int, ...]:
-    try:
-        vals = tuple(int(x) for x in s.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {s!r}") from None
-    if not vals:
-        raise argparse.ArgumentTypeError("expected at least one value")
-    return vals
-
-
-def _floats(s: str) -> tuple[float, ...]:
-    try:
-        vals = tuple(float(x) for x in s.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {s!r}") from None
-    if not vals:
-        raise argparse.ArgumentTypeError("expected at least one value")
-    return vals
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -104,9 +85,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="visible patches while training: random (paper) or fixed")
     g.add_argument("--augment", type=float, default=None, help="gain jitter amplitude")
     g = p.add_argument_group("measurement")
-    g.add_argument("--mc-samples", type=_ints, default=None,
+    g.add_argument("--mc-samples", type=int_list, default=None,
                    help="MC N values (default 50,100,200,500,1000,2000,5000,10000)")
-    g.add_argument("--sigmas", type=_floats, default=None, help="m of the GMM rows (1,2,3)")
+    g.add_argument("--sigmas", type=float_list, default=None, help="m of the GMM rows (1,2,3)")
     g.add_argument("--fps-frames", type=int, default=None, help="frames timed per method")
     g.add_argument("--mc-fps-budget", type=int, default=None,
                    help="MC timing frames = max(min, budget // N), at most --fps-frames")

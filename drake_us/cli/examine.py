@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from drake_us.cli import CliError
+from drake_us.cli.args import int_list
 from drake_us.engine import EngineError
 from drake_us.examination.benchmark import (
     PRESETS,
@@ -32,16 +33,6 @@ from drake_us.examination.benchmark import (
 )
 from drake_us.examination.pictures import draw_pictures, save_traces
 from drake_us.scan.run import POLICIES
-
-
-def _ints(s: str) -> tuple[int, ...]:
-    try:
-        vals = tuple(int(x) for x in s.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {s!r}") from None
-    if not vals:
-        raise argparse.ArgumentTypeError("expected at least one value")
-    return vals
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -59,9 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="'local-dask' or tcp://HOST:PORT of a dask scheduler (default: local "
                         "processes)")
     p.add_argument("--seed", type=int, default=0, help="placement and episode seed (0)")
-    p.add_argument("--volunteers", type=_ints, default=None,
+    p.add_argument("--volunteers", type=int_list, default=None,
                    help="comma-separated volunteer ids (default: the preset's)")
-    p.add_argument("--cases", type=_ints, default=None,
+    p.add_argument("--cases", type=int_list, default=None,
                    help="comma-separated placement cases, 0 = nominal (default: the preset's)")
     p.add_argument("--scan-s", type=float, default=None,
                    help="scan-phase length in seconds (default: the preset's)")

@@ -6,12 +6,12 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import shlex
 from pathlib import Path
 
 from drake_us.cli import CliError
+from drake_us.cli.dataset import parse_ids
 from drake_us.engine import EngineError
 from drake_us.faults.campaign import (
     CampaignError,
@@ -20,22 +20,6 @@ from drake_us.faults.campaign import (
     run_scenario,
 )
 from drake_us.station import ScenarioError, load_scenario
-
-
-def _volunteers(text: str) -> list[int]:
-    """``"1-24"``, ``"13"`` or ``"1,5,13"`` -> ids."""
-    out: list[int] = []
-    try:
-        for part in text.split(","):
-            a, sep, b = part.strip().partition("-")
-            lo, hi = int(a), int(b) if sep else int(a)
-            if lo > hi:
-                raise ValueError
-            out += list(range(lo, hi + 1))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected ids like 1-24 or 1,5,13, got {text!r}") \
-            from None
-    return out
 
 
 def register(subparsers) -> None:
@@ -58,7 +42,7 @@ def register(subparsers) -> None:
     p.add_argument("--kinds", default=None,
                    help="comma-separated fault kinds to draw from (default: all)")
     p.add_argument("--max-faults", type=int, default=3, help="faults per run at most (3)")
-    p.add_argument("--volunteers", type=_volunteers, default=list(range(1, 25)),
+    p.add_argument("--volunteers", default="1-24",
                    help="volunteer ids to draw from (1-24)")
     p.add_argument("--placements", choices=("random", "nominal"), default="random",
                    help="start placements: random (run i from placement case i+1 of the "
@@ -101,7 +85,8 @@ def _run(args) -> int:
     opts = CampaignOptions(
         runs=args.runs, seed=args.seed, workers=args.workers, out_dir=args.out,
         scenario=args.scenario, scenario_text=args.scenario_text, overrides=args.overrides,
-        model_dir=args.model, max_faults=args.max_faults, volunteers=args.volunteers,
+        model_dir=args.model, max_faults=args.max_faults,
+        volunteers=list(parse_ids(args.volunteers)),
         placements=args.placements, progress=not args.quiet,
         **({"kinds": kinds} if kinds else {}))
     parts = [f"--runs {args.runs}", f"--seed {args.seed}"]
