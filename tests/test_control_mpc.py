@@ -241,8 +241,14 @@ def test_non_finite_input_holds_position(arm, q_pressed):
         mpc.step(q_pressed[:6], v, w, IDENTITY, 5.0)
 
 
-def test_solver_failure_falls_back_to_hold(arm, q_pressed):
-    mpc = _make(arm, MpcConfig(osqp_max_iter=1))
+#: A solver stopped after one iteration, for each QP solver.
+_FAILING_SOLVERS = [dict(qp_solver="daqp", daqp_iter_limit=1),
+                    dict(qp_solver="osqp", osqp_max_iter=1)]
+
+
+@pytest.mark.parametrize("solver", _FAILING_SOLVERS, ids=["daqp", "osqp"])
+def test_solver_failure_falls_back_to_hold(arm, q_pressed, solver):
+    mpc = _make(arm, MpcConfig(**solver))
     sim = KinematicContactSim(arm, q_pressed, stiffness=1000.0)
     target = quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), 0.3)
     q_cmd, tau, diag = mpc.step(sim.q, sim.v, sim.measure(), target, 20.0)
@@ -312,8 +318,9 @@ def test_state_vector_round_trip_reproduces_commands(arm, q_above):
         b.set_state(np.zeros(3))
 
 
-def test_solver_failure_over_the_cap_backs_out_along_the_probe_axis(arm):
-    mpc = _make(arm, MpcConfig(osqp_max_iter=1))
+@pytest.mark.parametrize("solver", _FAILING_SOLVERS, ids=["daqp", "osqp"])
+def test_solver_failure_over_the_cap_backs_out_along_the_probe_axis(arm, solver):
+    mpc = _make(arm, MpcConfig(**solver))
     q_deep = solve_probe_pose_ik(arm, np.array([0.0, 0.0, 0.03]))
     sim = KinematicContactSim(arm, q_deep, stiffness=1000.0)
     f0 = sim.measure()[2]

@@ -159,6 +159,12 @@ class MpcConfig:
     max_disturbance_rate: float = 100.0
     #: Prior, bounds and forgetting of the contact estimator.
     contact: ContactEstimatorConfig = dc.field(default_factory=ContactEstimatorConfig)
+    #: QP solver: "daqp" (dense dual active-set, exact to 1e-6; about 5x faster than OSQP
+    #: through Drake on this QP, benchmarks/bench_tick.py) or "osqp" (ADMM through Drake's
+    #: ``MathematicalProgram``, warm-started, to the tolerances below).
+    qp_solver: str = "daqp"
+    #: DAQP's iteration cap (active-set changes); the QP needs 2-30.
+    daqp_iter_limit: int = 1000
     #: OSQP tolerances, iteration cap, initial ADMM step ``rho`` and termination-check interval.
     #: rho = 0.01 (OSQP default 0.1) and checking every 5 iterations cut the median iteration
     #: count from 125 to 40 on the benchmark (benchmarks/bench_control.py).
@@ -197,6 +203,10 @@ class MpcConfig:
             bad.append("safety_rate_threshold/safety_rate_hold_s")
         if self.osqp_max_iter < 1 or self.osqp_check_termination < 1:
             bad.append("osqp_max_iter")
+        if self.qp_solver not in ("daqp", "osqp"):
+            bad.append(f"qp_solver ({self.qp_solver!r}; 'daqp' or 'osqp')")
+        if self.daqp_iter_limit < 1:
+            bad.append("daqp_iter_limit")
         if self.stiffness_safety_factor < 1:
             bad.append("stiffness_safety_factor (< 1)")
         if bad:

@@ -26,12 +26,14 @@ re-seeded so that the prior model passes through the first contact sample.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from drake_us.control.config import ContactEstimatorConfig
+from drake_us.control.kernels import estimator_update
 
 FloatArray = NDArray[np.float64]
 
@@ -84,7 +86,7 @@ class ContactStiffnessEstimator:
         fz (N). Non-finite samples are rejected (ValueError): the caller's fault handling decides.
         """
         d, dd, f = float(displacement), float(velocity), float(force)
-        if not (np.isfinite(d) and np.isfinite(dd) and np.isfinite(f)):
+        if not (math.isfinite(d) and math.isfinite(dd) and math.isfinite(f)):
             raise ValueError(
                 f"ContactStiffnessEstimator.update: non-finite sample d={d}, ḋ={dd}, fz={f}"
             )
@@ -101,15 +103,10 @@ class ContactStiffnessEstimator:
                 np.array([0.0, 0.0, (f - k * d - b * dd) - self._theta[2]])
             )
             self._in_contact = True
-        lam = c.forgetting
-        phi = np.array([d, dd, 1.0])
-        w = c.noise_std**-2
-        self._info = lam * self._info + (1.0 - lam) * self._prior_info + w * np.outer(phi, phi)
-        self._eta = lam * self._eta + (1.0 - lam) * (self._prior_info @ self._theta0) + w * f * phi
-        theta = np.linalg.solve(self._info, self._eta)
-        theta[0] = np.clip(theta[0], *c.stiffness_bounds)
-        theta[1] = np.clip(theta[1], *c.damping_bounds)
-        self._theta = theta
+        (k_lo, k_hi), (b_lo, b_hi) = c.stiffness_bounds, c.damping_bounds
+        estimator_update(self._info, self._eta, self._theta0, self._theta, self._prior_info,
+                         float(c.forgetting), float(c.noise_std) ** -2, float(k_lo), float(k_hi),
+                         float(b_lo), float(b_hi), d, dd, f)
         self._samples += 1
         return self.estimate
 

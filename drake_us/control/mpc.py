@@ -29,19 +29,19 @@ patient in T (parallel to P), pressing gives fz > 0.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
+import daqp
 import numpy as np
 from numpy.typing import NDArray
-from pydrake.common.eigen_geometry import Quaternion
-from pydrake.math import RotationMatrix
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
 
 from drake_us.control.config import MpcConfig
 from drake_us.control.contact import ContactStiffnessEstimator
-from drake_us.geometry import quat_canonical
+from drake_us.control.kernels import assemble_qp, first_command, orientation_error, qp_bounds
 
 FloatArray = NDArray[np.float64]
 
@@ -49,13 +49,15 @@ _STATUS_OK = "ok"
 _STATUS_FALLBACK = "solver_failed_hold"
 _STATUS_RETREAT = "solver_failed_retreat"
 _STATUS_INVALID = "invalid_input_hold"
+#: "No bound" in the solvers' bound vectors (DAQP treats |b| ≥ 1e30 as absent).
+_INF = 1e30
 #: Readings in the force-rise slope, and its least-squares weights (per tick, oldest first).
 _RISE_WINDOW = 4
 _RISE_WEIGHTS = (np.arange(_RISE_WINDOW) - 0.5 * (_RISE_WINDOW - 1)) / np.sum(
     (np.arange(_RISE_WINDOW) - 0.5 * (_RISE_WINDOW - 1)) ** 2)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class MpcDiagnostics:
     """What one ``step`` did (SI units; errors in S)."""
 
@@ -88,27 +90,6 @@ class MpcDiagnostics:
     #: Contact estimate used.
     stiffness: float
     damping: float
-
-
-def _kron(A: FloatArray, B: FloatArray) -> FloatArray:
-    """``np.kron`` for two vectors (flat result) or a matrix and a matrix/row vector, as one
-    broadcast: several times faster than ``np.kron`` at these sizes."""
-    if A.ndim == 1 and B.ndim == 1:
-        return np.multiply.outer(A, B).ravel()
-    A2 = np.atleast_2d(A)
-    B2 = np.atleast_2d(B)
-    (ma, na), (mb, nb) = A2.shape, B2.shape
-    return (A2[:, None, :, None] * B2[None, :, None, :]).reshape(ma * mb, na * nb)
-
-
-def _rotation_log(R: FloatArray) -> FloatArray:
-    """Rotation vector (axis·angle, rad) of a rotation matrix, angle in [0, π]."""
-
-    q = quat_canonical(RotationMatrix(R).ToQuaternion().wxyz())
-    s = np.linalg.norm(q[1:])
-    if s < 1e-12:
-        return 2.0 * q[1:]
-    return (2.0 * np.arctan2(s, q[0]) / s) * q[1:]
 
 
 class HybridForceOrientationMpc:
@@ -196,7 +177,8 @@ class HybridForceOrientationMpc:
         eye_n = np.eye(n)
         # Constant parts of the Hessian: joint-velocity, smoothness and posture regularisers.
         A_smooth = np.kron(Dd @ Dh, eye_n)
-        self._A_smooth_first = A_smooth[:n, :]  # rows multiplying the current velocity v
+        # rows multiplying the current velocity v
+        self._A_smooth_first = np.ascontiguousarray(A_smooth[:n, :])
         self._H_const = 2.0 * (
             c.w_velocity * np.kron(Dh.T @ Dh, eye_n)
             + c.w_smooth * A_smooth.T @ A_smooth
@@ -207,38 +189,33 @@ class HybridForceOrientationMpc:
         self._c_tang = 1.0 - np.exp(-self.t / c.tangential_time_constant)
 
         nx = N * n
-        self.prog = prog = MathematicalProgram()
-        self._X = prog.NewContinuousVariables(nx, "dq")
-        self._s = prog.NewContinuousVariables(1, "slack")
-        xs = np.concatenate([self._X, self._s])
         self._nx = nx
-        self._cost = prog.AddQuadraticCost(np.eye(nx + 1), np.zeros(nx + 1), xs, is_convex=True)
-        # Task-dependent rows: angular rate (3N), normal speed (N), force limit (N).
-        self._n_rows = 5 * N
-        self._con = prog.AddLinearConstraint(
-            np.ones((self._n_rows, nx + 1)),
-            np.full(self._n_rows, -np.inf),
-            np.full(self._n_rows, np.inf),
-            xs,
-        )
-        # Joint velocity limits: constant.
+        self._n_rows = 5 * N  # task rows: angular rate (3N), normal speed (N), force limit (N)
+        self._eye_N = np.eye(N)
+        self._zero_N = np.zeros(N)
+        self._zero3 = np.zeros(3)
+        self._R_WS = X_WS.rotation().matrix()
+        self._X_SW = X_WS.inverse()
+        self._step_max = self.v_limit * self.period
+        self._rise_decay = (float(np.exp(-self.period / c.safety_rate_hold_s))
+                            if c.safety_rate_hold_s > 0 else 0.0)
+        # QP buffers, written in place every tick (kernels.assemble_qp). A stacks the task
+        # rows and the constant joint-velocity rows (Dh ⊗ I: per interval, |u_k| ≤ v_max);
+        # lb/ub hold the box on x (nx + 1) followed by the rows' bounds (DAQP's layout).
+        nv_rows = N * n
+        self._Q = np.zeros((nx + 1, nx + 1))
+        self._b = np.zeros(nx + 1)
+        self._A = np.zeros((self._n_rows + nv_rows, nx + 1))
+        self._A_task = self._A[: self._n_rows]
+        self._A[self._n_rows :, :nx] = np.kron(Dh, eye_n)
         vmax = np.tile(self.v_limit, N)
-        prog.AddLinearConstraint(np.kron(Dh, eye_n), -vmax, vmax, self._X)
-        self._box = prog.AddBoundingBoxConstraint(
-            np.concatenate([np.tile(qlo, N), [0.0]]),
-            np.concatenate([np.tile(qhi, N), [np.inf]]),
-            xs,
-        )
-        self._solver = OsqpSolver()
-        self._options = SolverOptions()
-        sid = self._solver.solver_id()
-        self._options.SetOption(sid, "eps_abs", c.osqp_eps_abs)
-        self._options.SetOption(sid, "eps_rel", c.osqp_eps_rel)
-        self._options.SetOption(sid, "max_iter", int(c.osqp_max_iter))
-        self._options.SetOption(sid, "polishing", 0)
-        self._options.SetOption(sid, "rho", c.osqp_rho)
-        self._options.SetOption(sid, "check_termination", int(c.osqp_check_termination))
-        self._options.SetOption(sid, "verbose", 0)
+        self._lb = np.concatenate([np.zeros(nx + 1), np.full(3 * N, -c.max_orientation_rate),
+                                   np.zeros(N), np.full(N, -_INF), -vmax])
+        self._ub = np.concatenate([np.zeros(nx), [_INF], np.full(3 * N, c.max_orientation_rate),
+                                   np.zeros(2 * N), vmax])
+        self._solver_kind = c.qp_solver
+        if c.qp_solver == "osqp":
+            self._build_osqp()
 
         self.estimator = ContactStiffnessEstimator(c.contact)
         self.q_nominal = None if q_nominal is None else np.asarray(q_nominal, float).copy()
@@ -253,10 +230,56 @@ class HybridForceOrientationMpc:
         self._f_held = 0.0
         self._fz_hist: FloatArray | None = None
 
+    def _build_osqp(self) -> None:
+        """The same QP as a Drake ``MathematicalProgram`` for OSQP (``qp_solver: osqp``)."""
+        c, nx = self.config, self._nx
+        self.prog = prog = MathematicalProgram()
+        X = prog.NewContinuousVariables(nx, "dq")
+        xs = np.concatenate([X, prog.NewContinuousVariables(1, "slack")])
+        self._cost = prog.AddQuadraticCost(np.eye(nx + 1), np.zeros(nx + 1), xs, is_convex=True)
+        m = self._A.shape[0]
+        self._con = prog.AddLinearConstraint(np.ones((m, nx + 1)), np.full(m, -np.inf),
+                                             np.full(m, np.inf), xs)
+        self._box = prog.AddBoundingBoxConstraint(np.zeros(nx + 1), np.zeros(nx + 1), xs)
+        self._osqp = OsqpSolver()
+        self._options = SolverOptions()
+        sid = self._osqp.solver_id()
+        self._options.SetOption(sid, "eps_abs", c.osqp_eps_abs)
+        self._options.SetOption(sid, "eps_rel", c.osqp_eps_rel)
+        self._options.SetOption(sid, "max_iter", int(c.osqp_max_iter))
+        self._options.SetOption(sid, "polishing", 0)
+        self._options.SetOption(sid, "rho", c.osqp_rho)
+        self._options.SetOption(sid, "check_termination", int(c.osqp_check_termination))
+        self._options.SetOption(sid, "verbose", 0)
+
+    def _solve_qp(self) -> tuple[FloatArray, bool, int]:
+        """Solves the assembled QP: (x, success, iterations)."""
+        nx1 = self._nx + 1
+        if self._solver_kind == "daqp":
+            x, _, flag, info = daqp.solve(self._Q, self._b, self._A, self._ub, self._lb,
+                                          iter_limit=self.config.daqp_iter_limit)
+            return np.asarray(x), flag >= 1, int(info["iterations"])
+        self._cost.evaluator().UpdateCoefficients(self._Q, self._b)
+        self._con.evaluator().UpdateCoefficients(self._A, self._lb[nx1:], self._ub[nx1:])
+        self._box.evaluator().set_bounds(self._lb[:nx1], self._ub[:nx1])
+        result = self._osqp.Solve(self.prog, self._warm, self._options)
+        return result.get_x_val(), result.is_success(), int(result.get_solver_details().iter)
+
     # ------------------------------------------------------------------ state
+
+    @property
+    def q_nominal(self) -> FloatArray | None:
+        """The posture the redundancy is pulled toward (rad), or None (the next ``q`` seen)."""
+        return self._q_nominal
+
+    @q_nominal.setter
+    def q_nominal(self, q: FloatArray | None) -> None:
+        self._state_vec = None
+        self._q_nominal = q
 
     def reset(self) -> None:
         """Forgets warm start, anchor, last command and the contact estimate."""
+        self._state_vec = None
         self._anchor = None
         self._warm = None
         self._last_q_cmd = None
@@ -272,6 +295,7 @@ class HybridForceOrientationMpc:
     def set_anchor(self, p_S: FloatArray | None = None) -> None:
         """Sets the point (m, in S) the probe face is held at tangentially; ``None``: the probe
         face position at the next ``step``."""
+        self._state_vec = None
         self._anchor = None if p_S is None else np.asarray(p_S, dtype=float).reshape(3).copy()
 
     @property
@@ -284,30 +308,41 @@ class HybridForceOrientationMpc:
         anchor, axial-displacement integrator, disturbance filter, last command, posture target,
         warm start, contact estimator. Restoring it with ``set_state`` reproduces the commands."""
 
-        def opt(x, size):
-            return np.concatenate([[0.0], np.zeros(size)]) if x is None else np.concatenate(
-                [[1.0], np.asarray(x, dtype=float).reshape(size)]
-            )
+        vec = np.zeros(self.state_size)
+        i = 0
+
+        def put(x, size):  # optional block: a presence flag, then the values (zeros if absent)
+            nonlocal i
+            if x is not None:
+                vec[i] = 1.0
+                vec[i + 1 : i + 1 + size] = x
+            i += 1 + size
 
         ax = self._axial
-        return np.concatenate(
-            [
-                opt(self._anchor, 3),
-                opt(None if ax is None else np.concatenate([ax[0], ax[1]]), 6),
-                [self._axial_d],
-                opt(self._f_pred_next, 1),
-                [self._dist_rate, self._rise_rate, self._f_held],
-                opt(self._fz_hist, _RISE_WINDOW),
-                opt(self._last_q_cmd, self.n),
-                opt(self.q_nominal, self.n),
-                opt(self._warm, self._nx + 1),
-                self.estimator.to_vector(),
-            ]
-        )
+        put(self._anchor, 3)
+        if ax is None:
+            put(None, 6)
+        else:
+            vec[i], vec[i + 1 : i + 4], vec[i + 4 : i + 7] = 1.0, ax[0], ax[1]
+            i += 7
+        vec[i] = self._axial_d
+        i += 1
+        put(self._f_pred_next, 1)
+        vec[i : i + 3] = self._dist_rate, self._rise_rate, self._f_held
+        i += 3
+        put(self._fz_hist, _RISE_WINDOW)
+        put(self._last_q_cmd, self.n)
+        put(self._q_nominal, self.n)
+        put(self._warm, self._nx + 1)
+        vec[i:] = self.estimator.to_vector()
+        self._state_vec = vec.copy()
+        return vec
 
     def set_state(self, x: FloatArray) -> None:
         """Inverse of ``get_state``; ValueError on a wrong size or non-finite values."""
         a = np.asarray(x, dtype=float).reshape(-1)
+        if self._state_vec is not None and np.array_equal(a, self._state_vec):
+            return  # already in this state (the controller restores it every tick)
         if a.shape != (self.state_size,) or not np.isfinite(a).all():
             raise ValueError(
                 f"HybridForceOrientationMpc.set_state: expected {self.state_size} finite values, "
@@ -337,6 +372,7 @@ class HybridForceOrientationMpc:
         self.q_nominal = take(self.n)
         self._warm = take(self._nx + 1)
         self.estimator.set_from_vector(a[i:])
+        self._state_vec = a.copy()
 
     @property
     def anchor(self) -> FloatArray | None:
@@ -346,8 +382,7 @@ class HybridForceOrientationMpc:
         """X_SP (``RigidTransform``) at arm joint positions q; sets the plant context."""
         self.plant.SetPositions(self.context, self.instance, q)
         W = self.plant.world_frame()
-        X_WP = self.plant.CalcRelativeTransform(self.context, W, self.frame_P)
-        return self.X_WS.inverse() @ X_WP
+        return self._X_SW @ self.plant.CalcRelativeTransform(self.context, W, self.frame_P)
 
     # ------------------------------------------------------------------ tick
 
@@ -378,6 +413,7 @@ class HybridForceOrientationMpc:
             solver failure the command holds the current (or last valid) position.
         """
         t_start = time.perf_counter()
+        self._state_vec = None
         c = self.config
         n, N = self.n, c.horizon_steps
         q = np.asarray(q, dtype=float).reshape(-1)
@@ -392,8 +428,11 @@ class HybridForceOrientationMpc:
         mode = "force" if normal_velocity is None else "velocity"
         scalars = [fz_target] + ([] if normal_velocity is None else [normal_velocity])
         scalars += [] if max_normal_speed is None else [max_normal_speed]
-        finite = all(np.isfinite(a).all() for a in (q, v, w, qt, np.asarray(scalars, float)))
-        if not finite or np.linalg.norm(qt) < 1e-9:
+        # One sum of squares: NaN or inf anywhere makes it non-finite (so does a value beyond
+        # 1e150, equally invalid here).
+        qt2 = float(qt @ qt)
+        finite = math.isfinite(float(q @ q + v @ v + w @ w) + qt2 + float(sum(scalars)))
+        if not finite or qt2 < 1e-18:
             return self._hold(q, w, mode, _STATUS_INVALID, t_start)
 
         # The plan starts from the last command (when it leads the measurement by no more than
@@ -402,14 +441,15 @@ class HybridForceOrientationMpc:
         R_SP = X_SP.rotation().matrix()
         p_SP = X_SP.translation()
         J = self.plant.CalcJacobianSpatialVelocity(
-            self.context, self._wrt, self.frame_P, np.zeros(3),
+            self.context, self._wrt, self.frame_P, self._zero3,
             self.plant.world_frame(), self.plant.world_frame(),
         )[:, self._vcols]  # fmt: skip
         Jw = self.R_SW @ J[:3]
         Jv = self.R_SW @ J[3:]
-        nrm, tx, ty = R_SP[:, 2], R_SP[:, 0], R_SP[:, 1]
+        nrm = R_SP[:, 2]
+        T_P = R_SP[:, :2].T  # rows x_P, y_P in S
         a = nrm @ Jv  # probe-axis speed per joint velocity (m/rad)
-        Tt = np.stack([tx, ty]) @ Jv
+        Tt = T_P @ Jv
         base = q
         if c.integrate_commands and self._last_q_cmd is not None:
             lead = np.clip(self._last_q_cmd - q, -c.max_command_lead, c.max_command_lead)
@@ -418,7 +458,8 @@ class HybridForceOrientationMpc:
             # following (lost commands) would otherwise jump by the whole lead when it resumes
             # (docs/reliability.md). Yaw about the beam and slides are not bounded by this.
             axial = float(a @ lead)
-            tilt = float(np.linalg.norm(np.stack([tx, ty]) @ (Jw @ lead)))
+            tw = T_P @ (Jw @ lead)
+            tilt = math.hypot(tw[0], tw[1])
             scale = min(1.0, c.max_axial_lead / axial if axial > c.max_axial_lead else 1.0,
                         c.max_tilt_lead / tilt if tilt > c.max_tilt_lead else 1.0)
             base = q + scale * lead
@@ -434,20 +475,16 @@ class HybridForceOrientationMpc:
         d_dot = float(a @ v)
         if self._axial is not None:
             p_prev, n_prev, d_prev = self._axial
-            self._axial_d = d_prev + float(0.5 * (n_prev + n_SB) @ (p_SB - p_prev))
-        self._axial = (p_SB.copy(), n_SB.copy(), self._axial_d)
+            self._axial_d = d_prev + 0.5 * float((n_prev + n_SB) @ (p_SB - p_prev))
+        self._axial = (p_SB, n_SB, self._axial_d)
         est = self.estimator.update(self._axial_d, d_dot, fz)
         k_hat, b_hat = est.stiffness, est.damping
         f_spring = fz - b_hat * d_dot
         if est.in_contact and self._f_pred_next is not None and c.disturbance_gain > 0:
             rate = (fz - self._f_pred_next) / self.period
-            self._dist_rate = float(
-                np.clip(
-                    (1.0 - c.disturbance_gain) * self._dist_rate + c.disturbance_gain * rate,
-                    -c.max_disturbance_rate,
-                    c.max_disturbance_rate,
-                )
-            )
+            self._dist_rate = min(max(
+                (1.0 - c.disturbance_gain) * self._dist_rate + c.disturbance_gain * rate,
+                -c.max_disturbance_rate), c.max_disturbance_rate)
         elif not est.in_contact:
             self._dist_rate = 0.0
         f_dist = self._dist_rate * self.t  # predicted disturbance force at each knot (N)
@@ -461,17 +498,16 @@ class HybridForceOrientationMpc:
         rise = float(_RISE_WEIGHTS @ hist) / self.period - k_in * max(d_dot, 0.0)
         if c.safety_rate_threshold is None or rise < c.safety_rate_threshold:
             rise = 0.0
-        decay = np.exp(-self.period / c.safety_rate_hold_s) if c.safety_rate_hold_s > 0 else 0.0
+        decay = self._rise_decay
         self._rise_rate = max(rise, decay * self._rise_rate)
         # While a rise is held, so is the force it raised: the retreat's own readings are low.
         self._f_held = max(fz, decay * self._f_held) if self._rise_rate > 0 else fz
 
         cap = self.force_cap
-        fz_used = float(np.clip(fz_target, 0.0, cap))
+        fz_used = min(max(float(fz_target), 0.0), cap)
         clamped = fz_used != float(fz_target)
 
-        R_target = Quaternion(qt / np.linalg.norm(qt)).rotation()
-        e_R = _rotation_log(R_target @ R_SP.T)
+        e_R = orientation_error(qt, R_SP)
         ang = float(np.linalg.norm(e_R))
         e_c = e_R if ang <= c.max_orientation_error else e_R * (c.max_orientation_error / ang)
         if self._anchor is None:
@@ -479,52 +515,20 @@ class HybridForceOrientationMpc:
         # The anchor constrains only the directions across the probe axis: slide it along the
         # current axis to the probe face, so that an axial indentation does not turn into a
         # tangential error when the probe tilts.
-        self._anchor = p_SP + (np.eye(3) - np.outer(nrm, nrm)) @ (self._anchor - p_SP)
-        e_t = np.stack([tx, ty]) @ (self._anchor - p_SP)
+        self._anchor = self._anchor - nrm * float(nrm @ (self._anchor - p_SP))
+        e_t = T_P @ (self._anchor - p_SP)
         if self.q_nominal is None:
             self.q_nominal = q.copy()
 
-        # ---------------------------------------------------------- cost: 0.5 xᵀQx + bᵀx
-        Dh = self._Dh
-        eye_N = np.eye(N)
-        H = self._H_const.copy()
-        v_clip = np.clip(v, -self.v_limit, self.v_limit)
-        g = -c.w_smooth * (self._A_smooth_first.T @ v_clip)
-        g -= c.w_posture * np.tile(self.q_nominal - base, N)
-        H += _kron(eye_N, 2.0 * (c.w_orientation * Jw.T @ Jw + c.w_tangential * Tt.T @ Tt))
-        g -= c.w_orientation * _kron(self._c_orient, Jw.T @ e_c)
-        g -= c.w_tangential * _kron(self._c_tang, Tt.T @ e_t)
-        aa = np.outer(a, a)
-        M_F = k_hat * eye_N + b_hat * Dh
-        if mode == "force":
-            f_ref = fz_used + (f_spring - fz_used) * self._c_force
-            H += 2.0 * c.w_force * _kron(M_F.T @ M_F, aa)
-            g += c.w_force * _kron(M_F.T @ (f_spring + f_dist - f_ref), a)
-        else:
-            H += 2.0 * c.w_normal_velocity * _kron(Dh.T @ Dh, aa)
-            g -= c.w_normal_velocity * _kron(Dh.T @ np.full(N, float(normal_velocity)), a)
-        Q = np.zeros((self._nx + 1, self._nx + 1))
-        Q[: self._nx, : self._nx] = H
-        Q[-1, -1] = 2.0 * c.slack_l2
-        b = np.concatenate([2.0 * g, [c.slack_l1]])
-        self._cost.evaluator().UpdateCoefficients(Q, b)
-
-        # ---------------------------------------------------------- constraints
+        # ---------------------------------------------------------- constraints' force row
         vn_max = c.max_normal_speed
         if max_normal_speed is not None:
-            vn_max = float(np.clip(max_normal_speed, 0.0, vn_max))
-        A = np.zeros((self._n_rows, self._nx + 1))
-        A[: 3 * N, : self._nx] = _kron(Dh, Jw)
-        A[3 * N : 4 * N, : self._nx] = _kron(Dh, a)
-        A[4 * N :, -1] = -1.0
-        lb = np.concatenate(
-            [np.full(3 * N, -c.max_orientation_rate), np.full(N, -vn_max), np.full(N, -np.inf)]
-        )
+            vn_max = min(max(float(max_normal_speed), 0.0), vn_max)
         # Force bound on k·a·X_k + b̂·a·u_k − s: the cap minus the current spring force and
         # the rising part of the disturbance ramp — or, when that is already negative beyond
         # reach, a funnel that demands backing off at 80 % of the normal speed limit. The funnel
-        # keeps the row feasible so that the slack stays inactive (ADMM converges slowly with an
-        # active exact-penalty slack).
+        # keeps the row feasible so that the slack stays inactive (an exact-penalty slack that
+        # is active slows the solvers down and makes the plan's force jump).
         #
         # Safety (docs/reliability.md): the bound's stiffness is never below
         # ``constraint_stiffness_floor`` (a low estimate would let the plan push in); the rise
@@ -539,38 +543,41 @@ class HybridForceOrientationMpc:
         pending = max(0.0, min(float(a @ (base - q)), c.max_position_lag * d_dot))
         f_rise = np.maximum(np.maximum(f_dist, 0.0), self._rise_rate * self.t) + k_in * pending
         room = cap - f_now - f_rise
-        vn_in, k_row = vn_max, k_in
+        vn_in, vn_out, k_row = vn_max, vn_max, k_in
         if room[-1] < 0.0:
-            v_out = max(vn_max, c.max_retreat_speed)
+            vn_out = max(vn_max, c.max_retreat_speed)
             vn_in, k_row = 0.0, max(k_hat, 1e-6)
-            lb[3 * N : 4 * N] = -v_out
             if self._rise_rate > 0.0:
                 # The patient is moving in: follow it out at the speed its force rise implies
                 # (rate / k̂, at most 80 % of the retreat speed), not only as far as the
                 # readings ask — they read low while the probe accelerates out.
-                vn_in = -min(0.8 * v_out, self._rise_rate / k_row)
+                vn_in = -min(0.8 * vn_out, self._rise_rate / k_row)
             room = np.maximum(np.minimum(room, room[-1] * self.t / self.t[-1]),
-                              -0.8 * k_row * v_out * self.t)
-        A[4 * N :, : self._nx] = _kron(k_row * eye_N + b_hat * Dh, a)
-        f_room = room
-        ub = np.concatenate(
-            [np.full(3 * N, c.max_orientation_rate), np.full(N, vn_in), f_room]
-        )
-        self._con.evaluator().UpdateCoefficients(A, lb, ub)
-        # Joint limits; never tighter than "stay where you are" so that X = 0 stays feasible.
-        lo = np.minimum(self.q_lower, base) - base
-        hi = np.maximum(self.q_upper, base) - base
-        self._box.evaluator().set_bounds(
-            np.concatenate([np.tile(lo, N), [0.0]]), np.concatenate([np.tile(hi, N), [np.inf]])
-        )
+                              -0.8 * k_row * vn_out * self.t)
+
+        # ---------------------------------------------------------- the QP (kernels)
+        force_mode = mode == "force"
+        if force_mode:
+            M_F = k_hat * self._eye_N + b_hat * self._Dh
+            f_err = f_spring + f_dist - (fz_used + (f_spring - fz_used) * self._c_force)
+            v_normal = 0.0
+        else:
+            M_F, f_err, v_normal = self._eye_N, self._zero_N, float(normal_velocity)
+        assemble_qp(
+            self._Q, self._b, self._A_task, self._H_const, self._A_smooth_first, self._Dh,
+            Jw, Tt, a, e_c, e_t, self._c_orient, self._c_tang,
+            np.clip(v, -self.v_limit, self.v_limit), self.q_nominal - base,
+            force_mode, M_F, f_err, v_normal, k_row, b_hat,
+            c.w_orientation, c.w_tangential, c.w_force, c.w_normal_velocity, c.w_smooth,
+            c.w_posture, c.slack_l1, c.slack_l2,
+        )  # fmt: skip
+        qp_bounds(self._lb, self._ub, self.q_lower, self.q_upper, base, vn_in, vn_out, room)
 
         t_solve, t_cpu = time.perf_counter(), time.thread_time()
-        result = self._solver.Solve(self.prog, self._warm, self._options)
+        x, ok, iterations = self._solve_qp()
         solve_time = time.perf_counter() - t_solve
         solve_cpu = time.thread_time() - t_cpu
-        details = result.get_solver_details()
-        x = result.get_x_val()
-        if not result.is_success() or not np.isfinite(x).all():
+        if not ok or not math.isfinite(float(x @ x)):
             self._warm = None
             if fz > cap:
                 # Over the cap with no plan: back straight out along the probe axis without
@@ -584,25 +591,22 @@ class HybridForceOrientationMpc:
                     np.maximum(self.q_upper, q) - q,
                 )
                 return self._hold(
-                    q, w, mode, _STATUS_RETREAT, t_start, iterations=details.iter, dq=dq,
+                    q, w, mode, _STATUS_RETREAT, t_start, iterations=iterations, dq=dq,
                     normal_velocity=float(a @ dq) / self.period,
                 )  # fmt: skip
-            return self._hold(q, w, mode, _STATUS_FALLBACK, t_start, iterations=details.iter)
+            return self._hold(q, w, mode, _STATUS_FALLBACK, t_start, iterations=iterations)
         self._warm = x
-        X = x[: self._nx].reshape(N, n)
         slack = float(max(x[-1], 0.0))
-        # OSQP meets the rows to its tolerance; the command meets the limits exactly.
-        vmax = self.v_limit * self.period
-        dq1 = np.clip(np.clip(X[0], -vmax, vmax), lo, hi)
+        # The solver meets the rows to its tolerance; the command meets the limits exactly.
+        dq1, plan = first_command(x, self._lb, self._ub, self._step_max, self._Dh, a)
         q_cmd = base + dq1
         u0 = dq1 / self.period
-        U = (Dh @ X)  # (N, n) joint velocities per interval
-        f_pred = f_spring + f_dist + k_hat * (X @ a) + b_hat * (U @ a)
+        f_pred = f_spring + f_dist + k_hat * plan[:N] + b_hat * plan[N:]
         self._f_pred_next = float(f_pred[0])
 
         tau = np.zeros(n)
         if c.feedforward_torque:
-            n_W = self.X_WS.rotation().matrix() @ nrm
+            n_W = self._R_WS @ nrm
             tau = J[3:].T @ (n_W * float(np.clip(f_pred[0], 0.0, cap)))
         self._last_q_cmd = q_cmd.copy()
         diag = MpcDiagnostics(
@@ -611,7 +615,7 @@ class HybridForceOrientationMpc:
             solve_time_s=solve_time,
             step_time_s=time.perf_counter() - t_start,
             solve_cpu_time_s=solve_cpu,
-            iterations=int(details.iter),
+            iterations=iterations,
             fz_measured=fz,
             fz_target_used=fz_used,
             target_clamped=clamped,

@@ -20,6 +20,7 @@ position), ``diag`` (``DIAGNOSTICS``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -162,7 +163,8 @@ class ScanControllerCore:
             state = replace(state, stop_requested=True)
         filt = x[sl["filter"]]
         filt_next = target_filter_step(filt, tq, tfz, c.period_s, c.target_filter)
-        policy_ok = bool(np.isfinite(tq).all() and np.isfinite(tfz) and np.linalg.norm(tq) > 1e-9)
+        tq2 = float(tq @ tq) if tq.shape == (4,) else float("nan")
+        policy_ok = math.isfinite(tq2) and math.isfinite(tfz) and tq2 > 1e-18
         lead = c.force_lead_s * (filt_next[4] - filt[4]) / c.period_s
         sup_in = SupervisorInputs(
             t=inp.t, wrench_T=np.asarray(inp.wrench_T, dtype=np.float64),
@@ -192,8 +194,8 @@ class ScanControllerCore:
         x[sl["tfz"]] = cmd.fz_target
         if state.phase == Phase.SCAN and policy_ok and cmd.normal_velocity is None:
             # report the smoothed target, clipped as the supervisor clips
-            x[sl["tfz"]] = float(np.clip(filt_next[4], sup.contact_force,
-                                         sup.force_limit - sup.force_margin))
+            x[sl["tfz"]] = min(max(float(filt_next[4]), sup.contact_force),
+                               sup.force_limit - sup.force_margin)
         p_cmd = self.mpc.probe_pose_S(q_cmd).translation()
         x[sl["pose"]] = np.concatenate([cmd.q_SP_target, p_cmd])
         x[sl["diag"]] = [

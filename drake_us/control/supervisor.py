@@ -38,6 +38,7 @@ Drake context (``SupervisorState.to_vector`` / ``from_vector``).
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
@@ -45,7 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drake_us.control.config import SupervisorConfig
-from drake_us.geometry import quat_canonical, quat_normalize
+from drake_us.control.kernels import unit_canonical
 
 FloatArray = NDArray[np.float64]
 
@@ -177,7 +178,19 @@ class SupervisorEvent:
 
 
 def _finite(x) -> bool:
-    return x is not None and bool(np.isfinite(np.asarray(x, dtype=float)).all())
+    """Not None and every value finite (a sum of squares: NaN or inf anywhere, or a value
+    beyond 1e150, makes it non-finite)."""
+    if x is None:
+        return False
+    if isinstance(x, (float, int)):
+        return math.isfinite(x)
+    a = np.asarray(x, dtype=float).reshape(-1)
+    return math.isfinite(float(a @ a))
+
+
+def _norm(x) -> float:
+    a = np.asarray(x, dtype=float).reshape(-1)
+    return math.sqrt(float(a @ a))
 
 
 #: Weights of the F/T fingerprint: distinct irrationals, so that two different readings share a
@@ -190,7 +203,9 @@ def _fingerprint(w: FloatArray) -> float:
 
 
 def _unit_canonical(q: FloatArray) -> tuple[float, float, float, float]:
-    return tuple(float(v) for v in quat_canonical(quat_normalize(np.reshape(q, 4))))
+    """q/‖q‖ with w ≥ 0 (``drake_us.geometry.quat_canonical``'s sign rule); ‖q‖ > 0 checked by
+    the caller."""
+    return tuple(unit_canonical(np.asarray(q, dtype=np.float64).reshape(4)).tolist())
 
 
 def _detect_fault(
@@ -206,8 +221,8 @@ def _detect_fault(
         values.append(inp.extra)
     if w.shape != (6,) or not all(_finite(x) for x in values):
         return Fault.NON_FINITE, "non-finite or missing input"
-    if not np.linalg.norm(np.asarray(inp.q_SP_measured, float)) > 1e-9 or (
-        state.phase == Phase.SCAN and not np.linalg.norm(np.asarray(inp.policy_quat)) > 1e-9
+    if not _norm(inp.q_SP_measured) > 1e-9 or (
+        state.phase == Phase.SCAN and not _norm(inp.policy_quat) > 1e-9
     ):
         return Fault.NON_FINITE, "zero-norm quaternion"
     fz = float(w[2])
@@ -218,15 +233,15 @@ def _detect_fault(
     age = inp.t - inp.wrench_stamp_s
     if age > cfg.ft_timeout:
         return Fault.STALE_FT, f"F/T reading {age * 1e3:.0f} ms old > {cfg.ft_timeout * 1e3:.0f} ms"
-    if cfg.ft_stuck_time is not None and np.isfinite(state.ft_repeat_since_s):
+    if cfg.ft_stuck_time is not None and math.isfinite(state.ft_repeat_since_s):
         same = inp.t - state.ft_repeat_since_s
         if same >= cfg.ft_stuck_time:
             return Fault.STALE_FT, f"F/T reading unchanged for {same * 1e3:.0f} ms (stuck)"
     if state.phase == Phase.SCAN:
         img_age = inp.t - inp.image_stamp_s
-        if not np.isfinite(img_age) or img_age > cfg.image_timeout:
+        if not math.isfinite(img_age) or img_age > cfg.image_timeout:
             return Fault.STALE_IMAGE, f"image {img_age:.3f} s old > {cfg.image_timeout:.3f} s"
-    if state.phase in (Phase.ALIGN, Phase.SCAN) and np.isfinite(state.low_force_since_s):
+    if state.phase in (Phase.ALIGN, Phase.SCAN) and math.isfinite(state.low_force_since_s):
         if inp.t - state.low_force_since_s >= cfg.contact_lost_time:
             return Fault.CONTACT_LOST, f"fz < {cfg.contact_lost_force:.2f} N for " \
                 f"{inp.t - state.low_force_since_s:.3f} s"
@@ -239,19 +254,19 @@ def supervisor_step(
     state: SupervisorState, inp: SupervisorInputs, cfg: SupervisorConfig
 ) -> tuple[SupervisorState, ControlCommand, SupervisorEvent | None]:
     """One tick: (new state, command for the MPC, transition event or None). Pure."""
-    t = float(inp.t) if np.isfinite(inp.t) else state.phase_start_s
+    t = float(inp.t) if math.isfinite(inp.t) else state.phase_start_s
     w = np.asarray(inp.wrench_T, dtype=float).reshape(-1)
-    fz = float(w[2]) if w.shape == (6,) and np.isfinite(w[2]) else float("nan")
+    fz = float(w[2]) if w.shape == (6,) and math.isfinite(w[2]) else float("nan")
     # Low-force timer (contact-loss detection) is updated before fault detection.
-    low = fz < cfg.contact_lost_force if np.isfinite(fz) else False
-    low_since = (state.low_force_since_s if np.isfinite(state.low_force_since_s) else t) if low \
-        else float("nan")
+    low = fz < cfg.contact_lost_force if math.isfinite(fz) else False
+    low_since = (state.low_force_since_s if math.isfinite(state.low_force_since_s) else t) \
+        if low else float("nan")
     # Stuck-sensor timer: since when the six values have repeated exactly.
     fp = _fingerprint(w) if w.shape == (6,) else float("nan")
-    repeat_since = (state.ft_repeat_since_s if np.isfinite(state.ft_repeat_since_s) else t) \
+    repeat_since = (state.ft_repeat_since_s if math.isfinite(state.ft_repeat_since_s) else t) \
         if fp == state.ft_fingerprint else float("nan")
-    state = replace(state, low_force_since_s=low_since, ft_fingerprint=fp,
-                    ft_repeat_since_s=repeat_since)
+    state = SupervisorState(state.phase, state.fault, state.phase_start_s, low_since,
+                            state.hold_quat, state.stop_requested, fp, repeat_since)
 
     fault, msg = _detect_fault(state, inp, cfg)
     new_phase = state.phase
@@ -280,7 +295,7 @@ def supervisor_step(
         if t - state.phase_start_s >= cfg.hold_duration:
             new_phase, msg = Phase.RETRACT, "hold elapsed"
     elif state.phase == Phase.RETRACT:
-        clear = np.isfinite(low_since) and t - low_since >= cfg.retract_clear_time
+        clear = math.isfinite(low_since) and t - low_since >= cfg.retract_clear_time
         if clear or t - state.phase_start_s >= cfg.retract_timeout:
             new_phase, msg = Phase.DONE, "clear of the patient" if clear else "retract timeout"
 
@@ -291,7 +306,7 @@ def supervisor_step(
             Phase.HOLD, Phase.RETRACT
         ):
             q_meas = np.asarray(inp.q_SP_measured, dtype=float).reshape(-1)
-            ok = q_meas.shape == (4,) and _finite(q_meas) and np.linalg.norm(q_meas) > 1e-9
+            ok = q_meas.shape == (4,) and _finite(q_meas) and _norm(q_meas) > 1e-9
             hold_quat = _unit_canonical(q_meas) if ok else state.hold_quat
         event = SupervisorEvent(t, state.phase, new_phase, new_fault, msg)
         state = replace(
@@ -307,7 +322,7 @@ def _command(
     hold_q = np.array(state.hold_quat)
     if ph == Phase.APPROACH:
         fz = float(np.asarray(inp.wrench_T, dtype=float).reshape(-1)[2])
-        slow = float(np.clip(1.0 - fz / cfg.approach_force, 0.0, 1.0)) if np.isfinite(fz) else 0.0
+        slow = min(max(1.0 - fz / cfg.approach_force, 0.0), 1.0) if math.isfinite(fz) else 0.0
         return ControlCommand(
             ph, state.fault, hold_q, cfg.approach_force,
             cfg.approach_speed * slow, cfg.approach_speed,
@@ -316,12 +331,12 @@ def _command(
         return ControlCommand(ph, state.fault, hold_q, cfg.align_force, None)
     if ph == Phase.SCAN:
         if not (_finite(inp.policy_quat) and _finite(inp.policy_fz)) or not (
-            np.linalg.norm(np.asarray(inp.policy_quat, float)) > 1e-9
+            _norm(inp.policy_quat) > 1e-9
         ):
             # Only on the ALIGN -> SCAN tick (later ticks fault first): keep aligning.
             return ControlCommand(ph, state.fault, hold_q, cfg.align_force, None)
         q = np.array(_unit_canonical(inp.policy_quat))
-        fz = float(np.clip(inp.policy_fz, cfg.contact_force, cfg.force_limit - cfg.force_margin))
+        fz = min(max(float(inp.policy_fz), cfg.contact_force), cfg.force_limit - cfg.force_margin)
         return ControlCommand(ph, state.fault, q, fz, None)
     if ph == Phase.RETRACT:
         return ControlCommand(ph, state.fault, hold_q, 0.0, -cfg.retract_speed)

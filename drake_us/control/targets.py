@@ -16,9 +16,12 @@ Drake context. Units SI: s, rad/s, N, N/s.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from drake_us.control import kernels
 from drake_us.control.config import TargetFilterConfig
 from drake_us.geometry import quat_canonical, quat_normalize
 
@@ -64,13 +67,13 @@ def target_filter_step(
     """
     x = np.asarray(state, dtype=np.float64).reshape(STATE_SIZE)
     qt = np.asarray(q_target, dtype=np.float64).reshape(4)
-    if not (np.isfinite(qt).all() and np.isfinite(fz_target) and np.linalg.norm(qt) > 1e-9):
+    fz_t = float(fz_target)
+    if not (np.isfinite(qt).all() and math.isfinite(fz_t) and float(qt @ qt) > 1e-18):
         return x.copy()
     c = config
-    q = slerp_toward(_canonical(x[:4]), _canonical(qt),
-                     1.0 - np.exp(-dt / c.orientation_time_constant),
-                     c.max_orientation_rate * dt)
-    df = (1.0 - np.exp(-dt / c.force_time_constant)) * (float(fz_target) - x[4])
-    lim = c.max_force_rate * dt
-    fz = x[4] + float(np.clip(df, -lim, lim))
-    return np.concatenate([q, [fz]])
+    # kernels.target_filter_step: the same arithmetic as slerp_toward and the force step here,
+    # compiled (the controller calls this every 10 ms tick)
+    return kernels.target_filter_step(
+        x, qt, fz_t, 1.0 - math.exp(-dt / c.orientation_time_constant),
+        c.max_orientation_rate * dt, 1.0 - math.exp(-dt / c.force_time_constant),
+        c.max_force_rate * dt)

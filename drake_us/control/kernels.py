@@ -1,0 +1,330 @@
+"""Compiled (numba) numerics of the MPC tick: the QP's assembly and the contact estimator's update.
+
+``HybridForceOrientationMpc.step`` (``mpc.py``) used to build its quadratic program with some sixty
+NumPy operations on 29×29 and 20×29 arrays per tick; at these sizes each operation costs its
+call overhead (1–5 µs), not its arithmetic, and the assembly took more of the 10 ms period's
+budget than the QP solve. These kernels do the same arithmetic in a few loops, writing into
+arrays that the controller allocates once. The formulation is ``docs/control.md``'s and the
+docstring of ``mpc.py``; the decision vector is ``x = (X_1, …, X_N, s)`` with ``X_k`` the joint
+increments (rad) at the end of interval k (row-major, ``X_k[j]`` at ``k·n + j``) and ``s`` the
+force-limit slack (N). Units SI.
+
+numba is a dependency (the ultrasound renderer's kernels need it too); ``cache=True`` keeps the
+compiled code on disk, so only the first process on a machine compiles (a few seconds).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+
+
+@njit(**_JIT)
+def rotation_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis·angle, rad, angle in [0, π]) of a 3×3 rotation matrix.
+
+    Via the unit quaternion (Shepperd's branch on the largest diagonal term, as Drake's
+    ``RotationMatrix.ToQuaternion``), canonicalised to w ≥ 0."""
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    if tr >= R[0, 0] and tr >= R[1, 1] and tr >= R[2, 2]:
+        s = math.sqrt(1.0 + tr) * 2.0
+        w = 0.25 * s
+        x = (R[2, 1] - R[1, 2]) / s
+        y = (R[0, 2] - R[2, 0]) / s
+        z = (R[1, 0] - R[0, 1]) / s
+    elif R[0, 0] >= R[1, 1] and R[0, 0] >= R[2, 2]:
+        s = math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2.0
+        w = (R[2, 1] - R[1, 2]) / s
+        x = 0.25 * s
+        y = (R[0, 1] + R[1, 0]) / s
+        z = (R[0, 2] + R[2, 0]) / s
+    elif R[1, 1] >= R[2, 2]:
+        s = math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2.0
+        w = (R[0, 2] - R[2, 0]) / s
+        x = (R[0, 1] + R[1, 0]) / s
+        y = 0.25 * s
+        z = (R[1, 2] + R[2, 1]) / s
+    else:
+        s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2.0
+        w = (R[1, 0] - R[0, 1]) / s
+        x = (R[0, 2] + R[2, 0]) / s
+        y = (R[1, 2] + R[2, 1]) / s
+        z = 0.25 * s
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    out = np.empty(3)
+    sn = math.sqrt(x * x + y * y + z * z)
+    f = 2.0 if sn < 1e-12 else 2.0 * math.atan2(sn, w) / sn
+    out[0], out[1], out[2] = f * x, f * y, f * z
+    return out
+
+
+@njit(**_JIT)
+def orientation_error(q_target: np.ndarray, R_SP: np.ndarray) -> np.ndarray:
+    """``log(R(q*) R_SPᵀ)`` (rad, in S): the rotation vector from the probe's orientation to the
+    target's. ``q_target`` (w, x, y, z), any non-zero norm."""
+    w, x, y, z = q_target[0], q_target[1], q_target[2], q_target[3]
+    s = 1.0 / (w * w + x * x + y * y + z * z)
+    R = np.empty((3, 3))
+    R[0, 0] = 1.0 - 2.0 * s * (y * y + z * z)
+    R[0, 1] = 2.0 * s * (x * y - w * z)
+    R[0, 2] = 2.0 * s * (x * z + w * y)
+    R[1, 0] = 2.0 * s * (x * y + w * z)
+    R[1, 1] = 1.0 - 2.0 * s * (x * x + z * z)
+    R[1, 2] = 2.0 * s * (y * z - w * x)
+    R[2, 0] = 2.0 * s * (x * z - w * y)
+    R[2, 1] = 2.0 * s * (y * z + w * x)
+    R[2, 2] = 1.0 - 2.0 * s * (x * x + y * y)
+    E = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            E[i, j] = R[i, 0] * R_SP[j, 0] + R[i, 1] * R_SP[j, 1] + R[i, 2] * R_SP[j, 2]
+    return rotation_log(E)
+
+
+@njit(**_JIT)
+def estimator_update(info: np.ndarray, eta: np.ndarray, theta0: np.ndarray, theta: np.ndarray,
+                     prior_info: np.ndarray, lam: float, w: float,
+                     k_lo: float, k_hi: float, b_lo: float, b_hi: float,
+                     d: float, dd: float, f: float) -> None:
+    """One in-contact sample of ``ContactStiffnessEstimator`` (``contact.py``), in place:
+    ``Λ ← λΛ + (1−λ)Λ₀ + wφφᵀ``, ``η ← λη + (1−λ)Λ₀θ₀ + w f φ``, ``θ = Λ⁻¹η`` (Cholesky),
+    k and b projected onto their bounds. ``w = 1/σ²``; φ = (d, ḋ, 1)."""
+    phi = (d, dd, 1.0)
+    for i in range(3):
+        p0 = 0.0
+        for j in range(3):
+            info[i, j] = lam * info[i, j] + (1.0 - lam) * prior_info[i, j] + w * phi[i] * phi[j]
+            p0 += prior_info[i, j] * theta0[j]
+        eta[i] = lam * eta[i] + (1.0 - lam) * p0 + w * f * phi[i]
+    L = np.linalg.cholesky(info)
+    y = np.empty(3)
+    for i in range(3):
+        acc = eta[i]
+        for j in range(i):
+            acc -= L[i, j] * y[j]
+        y[i] = acc / L[i, i]
+    for i in range(2, -1, -1):
+        acc = y[i]
+        for j in range(i + 1, 3):
+            acc -= L[j, i] * theta[j]
+        theta[i] = acc / L[i, i]
+    theta[0] = min(max(theta[0], k_lo), k_hi)
+    theta[1] = min(max(theta[1], b_lo), b_hi)
+
+
+@njit(**_JIT)
+def assemble_qp(Q: np.ndarray, b: np.ndarray, A: np.ndarray,
+                H_const: np.ndarray, A_smooth_first: np.ndarray, Dh: np.ndarray,
+                Jw: np.ndarray, Tt: np.ndarray, a: np.ndarray,
+                e_c: np.ndarray, e_t: np.ndarray, c_orient: np.ndarray, c_tang: np.ndarray,
+                v_clip: np.ndarray, dq_nominal: np.ndarray,
+                force_mode: bool, M_F: np.ndarray, f_err: np.ndarray, v_normal: float,
+                k_row: float, b_hat: float,
+                w_orientation: float, w_tangential: float, w_force: float,
+                w_normal_velocity: float, w_smooth: float, w_posture: float,
+                slack_l1: float, slack_l2: float) -> None:
+    """Writes the cost ``0.5 xᵀQx + bᵀx`` and the task rows ``A`` (5N × (Nn+1)) of the MPC's QP.
+
+    Cost (what ``mpc.py`` documents): joint-velocity/smoothness/posture regularisers
+    (``H_const``, constant); orientation ``w_o |Jw X_k − c_o,k e_c|²`` and tangential
+    ``w_t |Tt X_k − c_t,k e_t|²`` per knot; normal force ``w_f |M_F (a·X) + f_err|²`` (force
+    mode, ``M_F = k̂ I + b̂ Dh``, ``f_err = f_s + f_dist − f_ref``) or normal velocity
+    ``w_nv |Dh (a·X) − v_n|²``; slack ``slack_l2 s² + slack_l1 s``.
+    Rows: angular rate ``Dh ⊗ Jw`` (3N), normal speed ``Dh ⊗ a`` (N), predicted force
+    ``(k_row I + b̂ Dh) ⊗ a`` and −s (N).
+    """
+    N = Dh.shape[0]
+    n = a.shape[0]
+    nx = N * n
+    Q[:, :] = 0.0
+    Q[:nx, :nx] = H_const
+    # Per-knot orientation and tangential blocks: W = 2(w_o JwᵀJw + w_t TtᵀTt).
+    W = np.empty((n, n))
+    gw = np.empty(n)
+    gt = np.empty(n)
+    for i in range(n):
+        s_w = 0.0
+        s_t = 0.0
+        for r in range(3):
+            s_w += Jw[r, i] * e_c[r]
+        for r in range(2):
+            s_t += Tt[r, i] * e_t[r]
+        gw[i] = s_w
+        gt[i] = s_t
+        for j in range(n):
+            acc_w = 0.0
+            for r in range(3):
+                acc_w += Jw[r, i] * Jw[r, j]
+            acc_t = Tt[0, i] * Tt[0, j] + Tt[1, i] * Tt[1, j]
+            W[i, j] = 2.0 * (w_orientation * acc_w + w_tangential * acc_t)
+    # Normal-direction term: an N×N matrix G on the knots and a vector h, times a aᵀ / a.
+    G = np.zeros((N, N))
+    h = np.zeros(N)
+    if force_mode:
+        for k in range(N):
+            for m in range(N):
+                acc = 0.0
+                for r in range(N):
+                    acc += M_F[r, k] * M_F[r, m]
+                G[k, m] = 2.0 * w_force * acc
+            acc = 0.0
+            for r in range(N):
+                acc += M_F[r, k] * f_err[r]
+            h[k] = w_force * acc
+    else:
+        for k in range(N):
+            for m in range(N):
+                acc = 0.0
+                for r in range(N):
+                    acc += Dh[r, k] * Dh[r, m]
+                G[k, m] = 2.0 * w_normal_velocity * acc
+            acc = 0.0
+            for r in range(N):
+                acc += Dh[r, k] * v_normal
+            h[k] = -w_normal_velocity * acc
+    for k in range(N):
+        for m in range(N):
+            gkm = G[k, m]
+            for i in range(n):
+                for j in range(n):
+                    Q[k * n + i, m * n + j] += gkm * a[i] * a[j]
+        for i in range(n):
+            for j in range(n):
+                Q[k * n + i, k * n + j] += W[i, j]
+    Q[nx, nx] = 2.0 * slack_l2
+    # Linear term, b = 2g.
+    for k in range(N):
+        for i in range(n):
+            g = -w_posture * dq_nominal[i]
+            acc = 0.0
+            for r in range(n):
+                acc += A_smooth_first[r, k * n + i] * v_clip[r]
+            g -= w_smooth * acc
+            g -= w_orientation * c_orient[k] * gw[i]
+            g -= w_tangential * c_tang[k] * gt[i]
+            g += h[k] * a[i]
+            b[k * n + i] = 2.0 * g
+    b[nx] = slack_l1
+    # Task rows.
+    A[:, :] = 0.0
+    for k in range(N):
+        for m in range(N):
+            d = Dh[k, m]
+            f = k_row * (1.0 if k == m else 0.0) + b_hat * d
+            for j in range(n):
+                for r in range(3):
+                    A[3 * k + r, m * n + j] = d * Jw[r, j]
+                A[3 * N + k, m * n + j] = d * a[j]
+                A[4 * N + k, m * n + j] = f * a[j]
+        A[4 * N + k, nx] = -1.0
+
+
+@njit(**_JIT)
+def unit_canonical(q: np.ndarray) -> np.ndarray:
+    """q/‖q‖ with the sign of ``drake_us.geometry.quat_canonical`` (w ≥ 0; at w = 0 the first
+    non-zero of x, y, z positive). ‖q‖ > 0 is the caller's."""
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    out = np.empty(4)
+    sign = 1.0
+    for i in range(4):
+        if abs(q[i] / n) > 1e-15:
+            sign = -1.0 if q[i] < 0.0 else 1.0
+            break
+    for i in range(4):
+        out[i] = sign * q[i] / n
+    out[0] = abs(out[0])
+    return out
+
+
+@njit(**_JIT)
+def slerp_toward(q0: np.ndarray, q1: np.ndarray, fraction: float,
+                 max_angle: float) -> np.ndarray:
+    """``drake_us.control.targets.slerp_toward`` compiled: unit quaternion ``fraction`` of the way
+    from unit ``q0`` to unit ``q1`` on the shorter arc, the step's angle capped at ``max_angle``
+    (rad); canonical sign."""
+    d = q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]
+    sgn = 1.0
+    if d < 0.0:
+        sgn, d = -1.0, -d
+    d = min(d, 1.0)
+    half = math.acos(d)
+    if half < 1e-9:
+        return unit_canonical(sgn * q1)
+    step_half = min(fraction * half, 0.5 * max_angle)
+    s = math.sin(half)
+    a0 = math.sin(half - step_half) / s
+    a1 = sgn * math.sin(step_half) / s
+    out = np.empty(4)
+    for i in range(4):
+        out[i] = a0 * q0[i] + a1 * q1[i]
+    return unit_canonical(out)
+
+
+@njit(**_JIT)
+def target_filter_step(x: np.ndarray, q_target: np.ndarray, fz_target: float,
+                       alpha_q: float, max_angle: float, alpha_f: float,
+                       max_df: float) -> np.ndarray:
+    """One tick of ``drake_us.control.targets.target_filter_step`` for a finite, non-zero target:
+    state ``[qw, qx, qy, qz, fz]``; orientation slerped by ``alpha_q`` (step capped at
+    ``max_angle`` rad), force low-passed by ``alpha_f`` (step capped at ``max_df`` N)."""
+    q = slerp_toward(unit_canonical(x[:4]), unit_canonical(q_target), alpha_q, max_angle)
+    df = min(max(alpha_f * (fz_target - x[4]), -max_df), max_df)
+    out = np.empty(5)
+    out[:4] = q
+    out[4] = x[4] + df
+    return out
+
+
+@njit(**_JIT)
+def qp_bounds(lb: np.ndarray, ub: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
+              base: np.ndarray, vn_in: float, vn_out: float, room: np.ndarray) -> None:
+    """Writes the tick's bounds into ``lb``/``ub`` (layout: the box on x, then the task rows):
+    joint limits for every knot, never tighter than "stay where you are" so that X = 0 stays
+    feasible (rad, relative to ``base``); the normal-speed rows in [−vn_out, vn_in] (m/s); the
+    force rows' upper bounds ``room`` (N). The slack's box and the other rows are constant."""
+    n = base.shape[0]
+    N = room.shape[0]
+    for k in range(N):
+        for j in range(n):
+            lb[k * n + j] = min(q_lower[j], base[j]) - base[j]
+            ub[k * n + j] = max(q_upper[j], base[j]) - base[j]
+    r = N * n + 1
+    for k in range(N):
+        lb[r + 3 * N + k] = -vn_out
+        ub[r + 3 * N + k] = vn_in
+        ub[r + 4 * N + k] = room[k]
+
+
+@njit(**_JIT)
+def first_command(x: np.ndarray, lb: np.ndarray, ub: np.ndarray, step_max: np.ndarray,
+                  Dh: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """From the QP's solution ``x``: the first increment ``X_1`` clipped exactly into the
+    velocity limits (``step_max`` = v_max · period, rad) and the joint limits (the box in
+    ``lb``/``ub``), and the plan's normal displacement and speed per knot, ``(a·X_k, a·u_k)``
+    (m, m/s; ``u = Dh X``)."""
+    n = a.shape[0]
+    N = Dh.shape[0]
+    dq1 = np.empty(n)
+    for j in range(n):
+        dq1[j] = min(max(min(max(x[j], -step_max[j]), step_max[j]), lb[j]), ub[j])
+    ax = np.empty(N)
+    for k in range(N):
+        acc = 0.0
+        for j in range(n):
+            acc += a[j] * x[k * n + j]
+        ax[k] = acc
+    au = np.empty(N)
+    for k in range(N):
+        acc = 0.0
+        for m in range(N):
+            acc += Dh[k, m] * ax[m]
+        au[k] = acc
+    out = np.empty(2 * N)
+    out[:N] = ax
+    out[N:] = au
+    return dq1, out
