@@ -35,12 +35,18 @@ from drake_us.skills.synthetic import make_demo_data
 from drake_us.skills.training import MaeTrainConfig
 
 
-def _time_steps(fn, images: np.ndarray, frames: int) -> np.ndarray:
+def _time_steps(fn, images: np.ndarray, frames: int, evict: np.ndarray | None = None
+                ) -> np.ndarray:
+    """Wall time of each call; with ``evict``, that array is read before every call (the
+    caches then hold other data, as in the closed loop, where the physics runs between two
+    images)."""
     for i in range(50):
         fn(images[i % len(images)])
     ts = np.empty(frames)
     for i in range(frames):
         img = images[i % len(images)]
+        if evict is not None:
+            evict.sum()
         t0 = time.perf_counter()
         fn(img)
         ts[i] = time.perf_counter() - t0
@@ -63,6 +69,9 @@ def main() -> None:
                     help="frames the MAE would train on (default: --full-frames)")
     ap.add_argument("--full-epochs", type=int, default=8, help="MAE epochs of a full training")
     ap.add_argument("--json", default=None, help="also write the report here")
+    ap.add_argument("--evict-mb", type=float, default=64.0,
+                    help="also time the full step with the caches evicted before each call by "
+                         "reading this many MB (the closed loop's situation; 0: skip)")
     ap.add_argument("--sweep", action="store_true",
                     help="instead: encoder size sweep (batch-one latency, linear-probe R^2)")
     ap.add_argument("--readings", action="store_true",
@@ -124,6 +133,14 @@ def main() -> None:
         ts["gmm"].append(_time_steps(gmm_step, test_imgs, args.frames))
         ts["mc"].append(_time_steps(mc_step, test_imgs, args.frames))
         ts["encoder"].append(_time_steps(enc_step, test_imgs, args.frames // 2))
+    enc_t = getattr(model.encoder, "torch_encoder", None)
+    if enc_t is not None:  # a loaded model runs the numpy encoder: time the torch one beside it
+        ts["encoder_torch"] = [_time_steps(enc_t.feature_one, test_imgs, args.frames // 2)
+                               for _ in range(args.rounds)]
+    if args.evict_mb > 0:
+        junk = np.ones(int(args.evict_mb * 2**20 / 8))
+        ts["gmm_cold_cache"] = [_time_steps(gmm_step, test_imgs, args.frames // 3, junk)
+                                for _ in range(args.rounds)]
     pol = _time_steps(lambda _img: model.policy.predict(v), test_imgs, args.frames)
     out = {}
     for k, parts in ts.items():
@@ -138,6 +155,7 @@ def main() -> None:
         t = _time_steps(lambda img, n=n: model.mc.predict(model.encoder.feature_one(img)[None], n),
                         test_imgs, 200)
         out[f"mc_n{n}_fps_median"] = 1.0 / float(np.median(t))
+    out["encoder_kind"] = type(model.encoder).__name__
     report["prediction_step"] = out
     report["load_average"] = os.getloadavg()
     text = json.dumps(report, indent=2)

@@ -49,7 +49,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import stdtrit
 
 from drake_us.anatomy import Patient, Tissue, default_seed, make_patient
 from drake_us.geometry import quat_to_matrix
@@ -485,6 +484,8 @@ def t_interval(values, confidence: float = 0.95) -> tuple[float, float, float]:
     m = float(x.mean())
     if x.size < 2:
         return m, float("nan"), float("nan")
+    from scipy.special import stdtrit  # here, not at import: scipy costs ~1 s of scan start-up
+
     h = float(stdtrit(x.size - 1, 0.5 + confidence / 2) * x.std(ddof=1) / math.sqrt(x.size))
     return m, m - h, m + h
 

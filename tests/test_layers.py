@@ -31,6 +31,9 @@ LAYERS = {
 #: Libraries that may be imported lazily (start-up time, optional extras).
 LAZY_OK = ("matplotlib", "torch", "cv2", "h5py", "sklearn", "scipy", "tqdm", "threadpoolctl",
            "ray", "dask", "distributed", "PIL", "imageio")
+#: Our modules that are torch modules (importing them imports torch): imported lazily where a
+#: model is loaded, so that the control loop runs without torch (drake_us.skills.inference).
+LAZY_OK_MODULES = ("drake_us.skills.mae", "drake_us.skills.mc", "drake_us.skills.training")
 
 
 def _modules():
@@ -97,7 +100,7 @@ def test_imports_at_module_level(path, name, tree):
     lazy = []
     for node, mod, top in _imports(tree, name):
         root = mod.split(".")[0]
-        if not top and root in ("drake_us", "pydrake", "drake"):
+        if not top and root in ("drake_us", "pydrake", "drake") and mod not in LAZY_OK_MODULES:
             lazy.append(f"{path.name}:{node.lineno} {mod}")
     assert not lazy, "imports inside functions (move them to the top):\n" + "\n".join(lazy)
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from drake_us.skills.inference import NumpyMaeEncoder
 from drake_us.skills.mae import MaeConfig, MaeEncoder, MaskedAutoencoder
 from drake_us.skills.mc import McBaseline
 from drake_us.skills.model import MANIFEST, ModelLoadError, SkillModel, sha256_file
@@ -22,7 +23,9 @@ TINY = MaeConfig(embed_dim=16, depth=1, num_heads=2, decoder_dim=16, decoder_dep
 def model_dir(tmp_path_factory):
     images, W, _ = make_demo_data(200, seed=2, episodes=2)
     torch.manual_seed(0)
-    enc = MaeEncoder(MaskedAutoencoder(TINY), select_fixed_indices(images))
+    # as the training pipeline does: the numpy encoder (with the torch module inside)
+    enc = NumpyMaeEncoder.from_encoder(
+        MaeEncoder(MaskedAutoencoder(TINY), select_fixed_indices(images)))
     V = enc.features(images)
     pol = GmmSkillPolicy(n_components=3, n_init=1).fit(V, W)
     mc = McBaseline(hidden=(32,), epochs=2, batch_size=64).fit(V, W)
@@ -38,6 +41,14 @@ def _copy(model_dir, tmp_path):
     return d
 
 
+def _drop_numpy_encoder(d):
+    """Remove encoder.npz (a directory written before it): load then reads encoder.pt."""
+    (d / "encoder.npz").unlink()
+    m = json.loads((d / MANIFEST).read_text())
+    del m["sha256"]["encoder.npz"]
+    (d / MANIFEST).write_text(json.dumps(m))
+
+
 def _rehash(d):
     """Make the manifest agree with the (modified) files: a consistent but bad directory."""
     m = json.loads((d / MANIFEST).read_text())
@@ -47,8 +58,8 @@ def _rehash(d):
 
 def test_round_trip_gives_identical_predictions(model_dir):
     d, model, images = model_dir
-    assert {p.name for p in d.iterdir()} == {"config.json", "encoder.pt", "policy.npz",
-                                             "mc.npz", "metadata.json", MANIFEST}
+    assert {p.name for p in d.iterdir()} == {"config.json", "encoder.pt", "encoder.npz",
+                                             "policy.npz", "mc.npz", "metadata.json", MANIFEST}
     loaded = SkillModel.load(d)
     a, b = model.predict(images[:20]), loaded.predict(images[:20])
     np.testing.assert_array_equal(a.w, b.w)
@@ -114,6 +125,11 @@ def test_pickled_code_in_weights_is_refused_without_running(model_dir, tmp_path)
     state["evil"] = _Evil()
     torch.save(state, d / "encoder.pt")
     _rehash(d)
+    # With encoder.npz, encoder.pt is read when the torch module is asked for: refused then.
+    loaded = SkillModel.load(d)
+    with pytest.raises(ModelLoadError, match="weights-only"):
+        _ = loaded.encoder.model
+    _drop_numpy_encoder(d)  # without it, at load
     with pytest.raises(ModelLoadError, match="weights-only"):
         SkillModel.load(d)
     assert not os.path.exists(marker)
@@ -144,6 +160,7 @@ def test_inconsistent_contents_are_refused(model_dir, tmp_path, what):
         else:
             state["fixed_patch_indices"] = torch.arange(40, 80)
         torch.save(state, d / "encoder.pt")
+        _drop_numpy_encoder(d)  # encoder.pt is then what load reads (encoder.npz: its own test)
         match = {"shape": "patch_embed.weight", "nan_weight": "NaN",
                  "indices": "0..63"}[what]
     elif what in ("nan_cov", "not_pd"):
@@ -212,9 +229,10 @@ def test_load_can_set_thread_counts(model_dir):
     before = torch.get_num_threads()
     with threadpool_limits(limits=None):  # restores BLAS threads on exit
         try:
-            SkillModel.load(model_dir[0], num_threads=1)
-            assert torch.get_num_threads() == 1
+            m = SkillModel.load(model_dir[0], num_threads=1)
             assert all(i["num_threads"] == 1 for i in threadpool_info()
                        if i["user_api"] == "blas")
+            assert m.encoder.torch_encoder is not None  # torch's threads: when torch loads
+            assert torch.get_num_threads() == 1
         finally:
             torch.set_num_threads(before)

@@ -252,16 +252,16 @@ def _demos_path(demos_data: str | Path | None) -> Path | None:
 
 #: Per-process caches (a worker runs many episodes): skill models by directory, scorers by
 #: volunteer, demonstrations by (file, volunteer). Their contents are deterministic.
-_MODELS: dict[str, object] = {}
+_MODELS: dict[tuple[str, bool], object] = {}
 _SCORERS: dict[int, EpisodeScorer] = {}
 _DEMOS: dict[tuple[str, int], list[np.ndarray]] = {}
 
 
-def _model(scenario):
-    key = str(scenario.skill.model or "")
+def _model(scenario, mc: bool = True):
+    key = (str(scenario.skill.model or ""), mc)
     if key not in _MODELS:
         try:
-            _MODELS[key] = load_skill_model(scenario.skill)
+            _MODELS[key] = load_skill_model(scenario.skill, mc=mc)
         except ModelLoadError as e:
             raise BenchmarkError(f"--model: {e}") from None
     return _MODELS[key]
@@ -313,7 +313,7 @@ def run_episode(ep: Episode) -> dict:
     except ScenarioError as e:
         raise BenchmarkError(f"scenario {opts.scenario}: {e}") from None
     scenario.meshcat.enabled = False
-    model = _model(scenario) if ep.policy in MODEL_POLICIES else None
+    model = _model(scenario, mc=ep.policy == "mc") if ep.policy in MODEL_POLICIES else None
     diagram, parts = build_scan_diagram(scenario, model, opts, episode_recorder=True)
     timing = simulate_scan(diagram, parts, scenario, opts)
     control = logs_to_arrays(parts["sinks"], timing["context"])

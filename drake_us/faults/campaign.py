@@ -183,7 +183,8 @@ def spec_scenario(spec: RunSpec, placement=None):
 
 @functools.lru_cache(maxsize=4)
 def _model(skill_model: str, torch_threads: int):
-    return load_skill_model(SkillConfig(model=skill_model, torch_threads=torch_threads))
+    return load_skill_model(SkillConfig(model=skill_model, torch_threads=torch_threads),
+                            mc=False)
 
 
 def run_scenario(scenario) -> dict:

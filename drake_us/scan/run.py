@@ -180,9 +180,9 @@ def _load_scenario(o: ScanOptions):
         raise ScanError(f"--scenario {o.scenario}: {e}") from None
 
 
-def _load_model(scenario):
+def _load_model(scenario, mc: bool = True):
     try:
-        return load_skill_model(scenario.skill)
+        return load_skill_model(scenario.skill, mc=mc)
     except ModelLoadError as e:
         raise ScanError(f"--model: {e}") from None
 
@@ -350,7 +350,8 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
     """Validates, builds, simulates, writes the outputs and returns the metrics."""
     _check_options(options)
     scenario = _load_scenario(options)
-    model = _load_model(scenario) if options.policy in MODEL_POLICIES else None
+    model = _load_model(scenario, mc=options.policy == "mc") \
+        if options.policy in MODEL_POLICIES else None
     out_dir = Path(options.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     notes: list[str] = []

@@ -35,17 +35,21 @@ Pixel values enter as ``image / 255``. Sizes are configurable (:class:`MaeConfig
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
-
 import numpy as np
 import torch
 import torch.nn.functional as F
 from numpy.typing import NDArray
 from torch import nn
 
+from drake_us.skills.mae_config import (  # noqa: F401 - re-exported
+    FEATURE_MODES,
+    TRAIN_MASKS,
+    W_DIM,
+    MaeConfig,
+    MaeConfigError,
+)
 from drake_us.skills.patches import (
     GRID,
-    NUM_KEPT,
     NUM_PATCHES,
     PATCH_DIM,
     PatchError,
@@ -55,87 +59,6 @@ from drake_us.skills.patches import (
     patchify,
     random_keep_indices,
 )
-
-FEATURE_MODES = ("readout", "prenorm", "postnorm", "decoder_embed")
-TRAIN_MASKS = ("random", "fixed")
-W_DIM = 10  # the auxiliary head's target: quaternion (w, x, y, z) + wrench
-
-
-class MaeConfigError(ValueError):
-    """An MAE configuration value is out of range or unknown."""
-
-
-@dataclass(frozen=True)
-class MaeConfig:
-    """Sizes of the MAE. Defaults are chosen for a 2-core CPU (docs/skills.md says why).
-
-    embed_dim/depth/num_heads: encoder width, number of blocks, attention heads.
-    decoder_dim/decoder_depth/decoder_heads: the same for the (training-only) decoder.
-    mlp_ratio: hidden width of each block's MLP relative to its width.
-    num_kept: patches kept per image (the paper: 40 of 64); also the feature dimension.
-    norm_pix_loss: reconstruct per-patch standardised pixels (MAE paper's better variant).
-    feature: where the channel sum is taken, one of ``FEATURE_MODES``.
-    aux_weight: weight of the auxiliary w-prediction loss (0: pure MAE, no head).
-    train_mask: ``random`` or ``fixed`` visible patches while training (module docstring).
-    augment: amplitude ``a`` of the per-image gain jitter while training (0: none).
-    """
-
-    embed_dim: int = 64
-    depth: int = 2
-    num_heads: int = 4
-    decoder_dim: int = 64
-    decoder_depth: int = 1
-    decoder_heads: int = 4
-    mlp_ratio: float = 2.0
-    num_kept: int = NUM_KEPT
-    norm_pix_loss: bool = True
-    feature: str = "prenorm"
-    aux_weight: float = 0.0
-    train_mask: str = "random"
-    augment: float = 0.0
-
-    def __post_init__(self) -> None:
-        for name in ("embed_dim", "depth", "num_heads", "decoder_dim", "decoder_depth",
-                     "decoder_heads"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise MaeConfigError(f"MaeConfig.{name}: expected a positive integer, got {v!r}")
-        if self.embed_dim % self.num_heads or self.embed_dim % 4:
-            raise MaeConfigError(
-                f"MaeConfig.embed_dim={self.embed_dim} must be divisible by num_heads="
-                f"{self.num_heads} and by 4 (2-D sin-cos position code)")
-        if self.decoder_dim % self.decoder_heads or self.decoder_dim % 4:
-            raise MaeConfigError(
-                f"MaeConfig.decoder_dim={self.decoder_dim} must be divisible by decoder_heads="
-                f"{self.decoder_heads} and by 4")
-        if not (isinstance(self.mlp_ratio, (int, float)) and 0 < self.mlp_ratio <= 16):
-            raise MaeConfigError(
-                f"MaeConfig.mlp_ratio: expected 0 < r <= 16, got {self.mlp_ratio!r}")
-        if not isinstance(self.num_kept, int) or not 0 < self.num_kept < NUM_PATCHES:
-            raise MaeConfigError(f"MaeConfig.num_kept: expected 1..63, got {self.num_kept!r}")
-        if self.feature not in FEATURE_MODES:
-            raise MaeConfigError(f"MaeConfig.feature: expected one of {FEATURE_MODES}, got "
-                                 f"{self.feature!r}")
-        if self.train_mask not in TRAIN_MASKS:
-            raise MaeConfigError(f"MaeConfig.train_mask: expected one of {TRAIN_MASKS}, got "
-                                 f"{self.train_mask!r}")
-        for name, hi in (("aux_weight", 1e3), ("augment", 0.9)):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= v <= hi:
-                raise MaeConfigError(f"MaeConfig.{name}: expected 0..{hi:g}, got {v!r}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> MaeConfig:
-        if not isinstance(d, dict):
-            raise MaeConfigError(f"MaeConfig: expected a mapping, got {type(d).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise MaeConfigError(f"MaeConfig: unknown keys {sorted(unknown)}")
-        return cls(**d)
 
 
 def sincos_pos_embed(dim: int, grid: int = GRID) -> torch.Tensor:

@@ -7,6 +7,10 @@ A model directory holds (docs/skills.md has the full format):
   is ``absolute``, the paper's, as every model before the option);
 - ``encoder.pt``: the MAE state dict (tensors only) and the fixed inference patch indices,
   read with ``torch.load(weights_only=True)``;
+- ``encoder.npz`` (optional; written by every ``save``): the same weights arranged for the numpy
+  inference encoder (``drake_us.skills.inference``), read with ``allow_pickle=False``. When
+  present, loading a model does not import torch (``encoder.pt`` is read when the torch module is
+  asked for: training, saving);
 - ``policy.npz`` / ``mc.npz``: GMM and MC parameters, read with ``allow_pickle=False``;
 - ``metadata.json``: data-set hash, split, seed, package version, training report;
 - ``manifest.json``: SHA-256 of every other file.
@@ -28,13 +32,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from numpy.typing import ArrayLike, NDArray
 
 from drake_us import __version__
 from drake_us.skills.gmr import MixtureError
-from drake_us.skills.mae import MaeConfig, MaeConfigError, MaeEncoder, MaskedAutoencoder
-from drake_us.skills.mc import McBaseline
+from drake_us.skills.inference import InferenceError, NumpyMaeEncoder
+from drake_us.skills.mae_config import MaeConfig, MaeConfigError
 from drake_us.skills.patches import PatchError
 from drake_us.skills.policy import GmmSkillPolicy, PolicyError, SkillPrediction
 from drake_us.skills.targets import TargetError, check_target
@@ -42,7 +45,7 @@ from drake_us.skills.targets import TargetError, check_target
 FORMAT_NAME = "drake_us.skills"
 FORMAT_VERSION = 1
 FILES = ("config.json", "encoder.pt", "policy.npz", "metadata.json")
-OPTIONAL_FILES = ("mc.npz",)
+OPTIONAL_FILES = ("mc.npz", "encoder.npz")
 MANIFEST = "manifest.json"
 
 
@@ -69,9 +72,11 @@ class SkillModel:
     ``H = horizon_s``; the caller composes the orientation with the measured one).
     """
 
-    encoder: MaeEncoder
+    #: ``drake_us.skills.mae.MaeEncoder`` (torch) or ``NumpyMaeEncoder`` (loaded models).
+    encoder: Any
     policy: GmmSkillPolicy
-    mc: McBaseline | None = None
+    #: ``drake_us.skills.mc.McBaseline`` or None.
+    mc: Any = None
     metadata: dict[str, Any] = field(default_factory=dict)
     target: str = "absolute"
     horizon_s: float | None = None
@@ -125,10 +130,15 @@ class SkillModel:
                "feature_dim": self.encoder.dim,
                "target": {"kind": self.target, "horizon_s": self.horizon_s}}
         (d / "config.json").write_text(json.dumps(cfg, indent=2, sort_keys=True) + "\n")
+        import torch
+
         state = {k: v.detach().cpu().contiguous() for k, v in
                  self.encoder.model.state_dict().items()}
         state["fixed_patch_indices"] = torch.from_numpy(self.encoder.fixed_indices.copy())
         torch.save(state, d / "encoder.pt")
+        fast = self.encoder if isinstance(self.encoder, NumpyMaeEncoder) else \
+            NumpyMaeEncoder.from_encoder(self.encoder)
+        np.savez(d / "encoder.npz", **fast.to_arrays())
         np.savez(d / "policy.npz", **self.policy.get_params_arrays())
         if self.mc is not None:
             np.savez(d / "mc.npz", **self.mc.get_params_arrays())
@@ -146,12 +156,16 @@ class SkillModel:
         return d
 
     @classmethod
-    def load(cls, directory: str | Path, num_threads: int | None = None) -> SkillModel:
+    def load(cls, directory: str | Path, num_threads: int | None = None,
+             mc: bool = True) -> SkillModel:
         """Load and validate a model directory; :class:`ModelLoadError` on any problem.
 
-        ``num_threads`` (optional) sets torch's intra-op threads and the BLAS threads numpy
-        uses, process-wide (1 is fastest and has the shortest tail at batch one: small products
-        split over threads wait on each other when the cores are busy).
+        ``num_threads`` (optional) sets the BLAS threads numpy uses and torch's intra-op
+        threads, process-wide (1 is fastest and has the shortest tail at batch one: small
+        products split over threads wait on each other when the cores are busy).
+        ``mc=False`` leaves the MC baseline out (``mc`` is None; its file is still verified):
+        the MC scorer is a torch module, so a model for the GMM policy then loads without torch
+        when the directory has ``encoder.npz``.
         """
         d = Path(directory)
         if not d.is_dir():
@@ -192,21 +206,38 @@ class SkillModel:
         if num_threads is not None:
             from threadpoolctl import threadpool_limits
 
-            torch.set_num_threads(int(num_threads))
             threadpool_limits(limits=int(num_threads), user_api="blas")
-        encoder = _load_encoder(d / "encoder.pt", mae_cfg)
+
+        def torch_encoder():
+            if num_threads is not None:
+                import torch
+
+                torch.set_num_threads(int(num_threads))
+            return _load_encoder(d / "encoder.pt", mae_cfg)
+
+        if "encoder.npz" in hashes:
+            try:
+                encoder = NumpyMaeEncoder(mae_cfg, _load_npz(d / "encoder.npz"),
+                                          torch_loader=torch_encoder)
+            except InferenceError as e:
+                raise ModelLoadError(f"{d / 'encoder.npz'}: {e}") from e
+        else:
+            encoder = torch_encoder()
         try:
             policy = GmmSkillPolicy.from_arrays(_settings(cfg, "policy", d),
                                                 _load_npz(d / "policy.npz"))
         except (MixtureError, PolicyError, TypeError, ValueError) as e:
             raise ModelLoadError(f"{d / 'policy.npz'}: {e}") from e
-        mc = None
-        if "mc.npz" in hashes:
+        mc_model = None
+        if "mc.npz" in hashes and mc:
+            from drake_us.skills.mc import McBaseline
+
             try:
-                mc = McBaseline.from_arrays(_settings(cfg, "mc", d), _load_npz(d / "mc.npz"))
+                mc_model = McBaseline.from_arrays(_settings(cfg, "mc", d),
+                                                  _load_npz(d / "mc.npz"))
             except (PolicyError, TypeError, ValueError) as e:
                 raise ModelLoadError(f"{d / 'mc.npz'}: {e}") from e
-        elif cfg.get("mc") is not None:
+        elif "mc.npz" not in hashes and cfg.get("mc") is not None:
             raise ModelLoadError(f"{d / 'config.json'}: has MC settings but mc.npz is absent")
         meta = _read_json(d / "metadata.json")
         if cfg.get("feature_dim") != encoder.dim:
@@ -220,7 +251,7 @@ class SkillModel:
             kind, horizon = check_target(tgt["kind"], tgt["horizon_s"])
         except TargetError as e:
             raise ModelLoadError(f"{d / 'config.json'}: {e}") from None
-        return cls(encoder=encoder, policy=policy, mc=mc, metadata=meta, target=kind,
+        return cls(encoder=encoder, policy=policy, mc=mc_model, metadata=meta, target=kind,
                    horizon_s=horizon)
 
 
@@ -273,7 +304,12 @@ def _load_npz(p: Path) -> dict[str, np.ndarray]:
     return arrays
 
 
-def _load_encoder(p: Path, cfg: MaeConfig) -> MaeEncoder:
+def _load_encoder(p: Path, cfg: MaeConfig):
+    """The torch ``MaeEncoder`` of ``encoder.pt`` (imports torch)."""
+    import torch
+
+    from drake_us.skills.mae import MaeEncoder, MaskedAutoencoder
+
     try:
         state = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - unpickling refused or corrupt: one clear error

@@ -2,14 +2,19 @@
 
 Patch ``i`` (0..63) is grid row ``i // 8``, grid column ``i % 8``; row 0 is at the probe face
 (image row 0, the near field, DESIGN.md). Inside a patch the 784 values are row-major.
-Everything here is plain numpy/torch with no model state, so it is cheap to test.
+Everything here is plain numpy/torch with no model state, so it is cheap to test; torch is
+imported only by the functions that take tensors.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:  # torch is imported where a function needs it: inference runs without it
+    import torch
 
 IMAGE_SIZE = 224
 PATCH_SIZE = 28
@@ -62,6 +67,8 @@ def random_keep_indices(
     """
     if not 0 < num_kept < NUM_PATCHES:
         raise PatchError(f"num_kept must be in 1..63, got {num_kept}")
+    import torch
+
     noise = torch.rand(batch, NUM_PATCHES, generator=generator)
     order = torch.argsort(noise, dim=1)
     keep = torch.sort(order[:, :num_kept], dim=1).values
@@ -71,7 +78,7 @@ def random_keep_indices(
 
 def gather_patches(patches: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """``patches [B, 64, C]``, ``idx [B, n]`` -> ``[B, n, C]`` (patches at those indices)."""
-    return torch.gather(patches, 1, idx.unsqueeze(-1).expand(-1, -1, patches.shape[-1]))
+    return patches.gather(1, idx.unsqueeze(-1).expand(-1, -1, patches.shape[-1]))
 
 
 def check_fixed_indices(idx: NDArray, num_kept: int = NUM_KEPT) -> NDArray[np.int64]:

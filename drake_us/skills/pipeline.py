@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from drake_us.demos.dataset import DemoDataset
 from drake_us.demos.splits import task_split
+from drake_us.skills.inference import NumpyMaeEncoder
 from drake_us.skills.mae import MaeConfig, MaeEncoder
 from drake_us.skills.mc import McBaseline
 from drake_us.skills.model import SkillModel
@@ -86,8 +87,10 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
                     rate_hz: float = 10.0) -> SkillModel | None:
     """Train MAE, then the GMM policy and the MC baseline on the MAE's features.
 
-    ``encoder``: a trained ``MaeEncoder`` to reuse (e.g. a shipped model's): the MAE is not
-    trained, only the GMM and MC are fitted on its features. ``target``/``horizon_s``: what the
+    ``encoder``: a trained ``MaeEncoder`` (or a loaded model's ``NumpyMaeEncoder``) to reuse
+    (e.g. a shipped model's): the MAE is not trained, only the GMM and MC are fitted on its
+    features; the returned model's encoder is a ``NumpyMaeEncoder`` (with the torch module).
+    ``target``/``horizon_s``: what the
     policy predicts (``drake_us.skills.targets``): ``absolute`` (the paper's w) or ``relative``
     (rotation over ``horizon_s`` s in the probe frame + the wrench then; nodes are the frames
     whose ``t + H`` lies in the same demonstration, ``H`` in frames at ``rate_hz``).
@@ -135,6 +138,10 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
         report["mae"] = {"reused": True, "config": encoder.model.config.to_dict()}
         say(f"reusing the given encoder; features of {n} frames")
 
+    # Features here and at inference come from the numpy encoder (the torch module stays inside
+    # it for saving): the GMM is fitted on the very arithmetic the control loop runs.
+    if not isinstance(encoder, NumpyMaeEncoder):
+        encoder = NumpyMaeEncoder.from_encoder(encoder)
     t1 = time.perf_counter()
     V = encoder.features(images)
     report["features"] = {"seconds": time.perf_counter() - t1, "fixed_patches": fixed_patches,

@@ -25,11 +25,11 @@ Prediction (online stage, batch-vectorised):
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import erf, gammaincinv
 
 from drake_us.skills.gmr import (
     FloatArray,
@@ -47,6 +47,77 @@ class PolicyError(ValueError):
     """Bad input to, or use of, the skill policy (shape, non-finite, not fitted)."""
 
 
+def _gamma_p(a: float, x: float) -> float:
+    """Regularised lower incomplete gamma P(a, x), a > 0, x ≥ 0: the series below x < a + 1,
+    the continued fraction (modified Lentz) above; relative error ~1e-15."""
+    if x <= 0.0:
+        return 0.0
+    log_pre = a * math.log(x) - x - math.lgamma(a)
+    if x < a + 1.0:
+        term = total = 1.0 / a
+        n = a
+        for _ in range(10000):
+            n += 1.0
+            term *= x / n
+            total += term
+            if abs(term) < abs(total) * 1e-16:
+                break
+        return total * math.exp(log_pre)
+    tiny = 1e-300
+    b = x + 1.0 - a
+    c, d = 1.0 / tiny, 1.0 / b
+    h = d
+    for i in range(1, 10000):
+        an = -i * (i - a)
+        b += 2.0
+        d = an * d + b
+        d = tiny if abs(d) < tiny else d
+        c = b + an / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        delta = d * c
+        h *= delta
+        if abs(delta - 1.0) < 1e-16:
+            break
+    return 1.0 - h * math.exp(log_pre)
+
+
+def chi2_quantile(p: float, k: int) -> float:
+    """The χ²_k quantile of probability p in (0, 1) (= ``scipy.stats.chi2.ppf``): Newton on
+    P(k/2, x/2) from the Wilson–Hilferty start, bisection-safeguarded. Plain math, so the
+    m-sigma radius needs no scipy at start-up."""
+    if not (0.0 < p < 1.0 and k >= 1):
+        raise PolicyError(f"chi2_quantile: need 0 < p < 1 and k >= 1, got p={p!r}, k={k!r}")
+    a = 0.5 * k
+    # Wilson–Hilferty: x ≈ k (1 − 2/(9k) + z sqrt(2/(9k)))³, z the normal quantile (bisection)
+    lo_z, hi_z = -40.0, 40.0
+    for _ in range(200):
+        z = 0.5 * (lo_z + hi_z)
+        if 0.5 * (1.0 + math.erf(z / math.sqrt(2.0))) < p:
+            lo_z = z
+        else:
+            hi_z = z
+    x = max(k * (1.0 - 2.0 / (9 * k) + z * math.sqrt(2.0 / (9 * k))) ** 3, 1e-12)
+    lo, hi = 0.0, max(2.0 * x, 1.0)
+    while _gamma_p(a, 0.5 * hi) < p:
+        hi *= 2.0
+    for _ in range(100):
+        f = _gamma_p(a, 0.5 * x) - p
+        if f < 0:
+            lo = x
+        else:
+            hi = x
+        # density of χ²_k at x: d/dx P(k/2, x/2)
+        dens = math.exp((a - 1.0) * math.log(0.5 * x) - 0.5 * x - math.lgamma(a)) * 0.5
+        x_new = x - f / dens if dens > 0 else 0.5 * (lo + hi)
+        if not lo < x_new < hi:
+            x_new = 0.5 * (lo + hi)
+        if abs(x_new - x) <= 1e-14 * x:
+            return x_new
+        x = x_new
+    return x
+
+
 @functools.lru_cache(maxsize=256)
 def sigma_radius_sq(m: float, dim: int, reading: str) -> float:
     """Squared Mahalanobis radius of the m-sigma region in ``dim`` dimensions (point 4)."""
@@ -55,8 +126,7 @@ def sigma_radius_sq(m: float, dim: int, reading: str) -> float:
     if reading == "literal":
         return float(m) ** 2
     if reading == "mass":
-        # chi2.ppf(p, k) = 2 gammaincinv(k/2, p) (scipy.stats costs ~1 s of start-up)
-        return float(2.0 * gammaincinv(0.5 * dim, erf(m / np.sqrt(2.0))))
+        return chi2_quantile(math.erf(m / math.sqrt(2.0)), dim)
     raise PolicyError(f"m-sigma reading must be one of {READINGS}, got {reading!r}")
 
 

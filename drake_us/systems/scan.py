@@ -87,9 +87,11 @@ def _port(system: System, name: str, kind: str):
         if has else None
 
 
-def load_skill_model(skill: SkillConfig) -> SkillModel:
-    """The model the ``skill:`` section names (the shipped default when ``model`` is empty)."""
-    return SkillModel.load(skill.model or default_model_dir(), num_threads=skill.torch_threads)
+def load_skill_model(skill: SkillConfig, mc: bool = True) -> SkillModel:
+    """The model the ``skill:`` section names (the shipped default when ``model`` is empty).
+    ``mc=False``: without its MC baseline (a torch module; the GMM policy loads without torch)."""
+    return SkillModel.load(skill.model or default_model_dir(), num_threads=skill.torch_threads,
+                           mc=mc)
 
 
 def station_image_period(station: System, image_period_s: float | None = None) -> float:
