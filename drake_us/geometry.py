@@ -149,10 +149,25 @@ def matrix_to_quat(R: ArrayLike) -> FloatArray:
     m = np.asarray(R, dtype=np.float64)
     if m.shape[-2:] != (3, 3):
         raise GeometryError(f"rotation matrix: expected shape (..., 3, 3), got {m.shape}")
-    from scipy.spatial.transform import Rotation
-
     flat = m.reshape(-1, 3, 3)
-    q = from_scipy_quat(Rotation.from_matrix(flat).as_quat())
+    # Shepperd / Markley: from the largest of (trace, R00, R11, R22), the quaternion column of
+    # the symmetric 4x4 matrix whose dominant eigenvector it is (scipy's from_matrix does the
+    # same; here in numpy, since scipy.spatial costs ~0.15 s of start-up), then normalised.
+    r00, r11, r22 = flat[:, 0, 0], flat[:, 1, 1], flat[:, 2, 2]
+    tr = r00 + r11 + r22
+    choice = np.argmax(np.stack([r00, r11, r22, tr], axis=1), axis=1)
+    d21, d02, d10 = flat[:, 2, 1] - flat[:, 1, 2], flat[:, 0, 2] - flat[:, 2, 0], \
+        flat[:, 1, 0] - flat[:, 0, 1]
+    s01, s02, s12 = flat[:, 0, 1] + flat[:, 1, 0], flat[:, 0, 2] + flat[:, 2, 0], \
+        flat[:, 1, 2] + flat[:, 2, 1]
+    cols = np.stack([  # (w, x, y, z) candidates, each 4x the quaternion times one component
+        np.stack([d21, 1 + 2 * r00 - tr, s01, s02], axis=1),
+        np.stack([d02, s01, 1 + 2 * r11 - tr, s12], axis=1),
+        np.stack([d10, s02, s12, 1 + 2 * r22 - tr], axis=1),
+        np.stack([1 + tr, d21, d02, d10], axis=1),
+    ], axis=1)
+    q = cols[np.arange(flat.shape[0]), choice]
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
     return quat_canonical(q).reshape(m.shape[:-2] + (4,))
 
 

@@ -118,3 +118,16 @@ def test_wrench_shift_lever_arm():
     assert np.allclose(g.wrench_shift(f, [0.1, 0, 0]), [0, 0, 10, 0, 1, 0])
     with pytest.raises(g.GeometryError, match="NaN"):
         g.wrench_shift([0, 0, np.nan, 0, 0, 0], [0, 0, 0])
+
+
+def test_matrix_to_quat_equals_scipy_for_random_rotations():
+    from scipy.spatial.transform import Rotation
+
+    from drake_us.geometry import from_scipy_quat, matrix_to_quat, quat_canonical
+
+    rots = Rotation.random(2000, random_state=3)
+    near_pi = Rotation.from_rotvec(np.pi * np.eye(3) * (1 - 1e-12))  # the w ≈ 0 branch
+    for r in (rots, near_pi):
+        np.testing.assert_allclose(matrix_to_quat(r.as_matrix()),
+                                   quat_canonical(from_scipy_quat(r.as_quat())), atol=1e-12)
+    assert matrix_to_quat(np.eye(3)).tolist() == [1.0, 0.0, 0.0, 0.0]

@@ -92,8 +92,9 @@ def estimator_update(info: np.ndarray, eta: np.ndarray, theta0: np.ndarray, thet
                      k_lo: float, k_hi: float, b_lo: float, b_hi: float,
                      d: float, dd: float, f: float) -> None:
     """One in-contact sample of ``ContactStiffnessEstimator`` (``contact.py``), in place:
-    ``Λ ← λΛ + (1−λ)Λ₀ + wφφᵀ``, ``η ← λη + (1−λ)Λ₀θ₀ + w f φ``, ``θ = Λ⁻¹η`` (Cholesky),
-    k and b projected onto their bounds. ``w = 1/σ²``; φ = (d, ḋ, 1)."""
+    ``Λ ← λΛ + (1−λ)Λ₀ + wφφᵀ``, ``η ← λη + (1−λ)Λ₀θ₀ + w f φ``, ``θ = Λ⁻¹η`` (Cholesky;
+    Λ ≥ (1−λ)Λ₀ is positive definite), k and b projected onto their bounds. ``w = 1/σ²``;
+    φ = (d, ḋ, 1)."""
     phi = (d, dd, 1.0)
     for i in range(3):
         p0 = 0.0
@@ -101,7 +102,14 @@ def estimator_update(info: np.ndarray, eta: np.ndarray, theta0: np.ndarray, thet
             info[i, j] = lam * info[i, j] + (1.0 - lam) * prior_info[i, j] + w * phi[i] * phi[j]
             p0 += prior_info[i, j] * theta0[j]
         eta[i] = lam * eta[i] + (1.0 - lam) * p0 + w * f * phi[i]
-    L = np.linalg.cholesky(info)
+    # Cholesky by hand (3x3): numba's np.linalg would import scipy's LAPACK at start-up.
+    L = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(i + 1):
+            acc = info[i, j]
+            for m in range(j):
+                acc -= L[i, m] * L[j, m]
+            L[i, j] = math.sqrt(acc) if i == j else acc / L[j, j]
     y = np.empty(3)
     for i in range(3):
         acc = eta[i]
