@@ -452,7 +452,8 @@ class HybridForceOrientationMpc:
         Tt = T_P @ Jv
         base = q
         if c.integrate_commands and self._last_q_cmd is not None:
-            lead = np.clip(self._last_q_cmd - q, -c.max_command_lead, c.max_command_lead)
+            lead = np.minimum(np.maximum(self._last_q_cmd - q, -c.max_command_lead),
+                              c.max_command_lead)
             # The part of the lead that presses the face into the skin when the arm catches up
             # (inward along the axis, tilt about x_P/y_P) is bounded: an arm that stopped
             # following (lost commands) would otherwise jump by the whole lead when it resumes
@@ -508,7 +509,7 @@ class HybridForceOrientationMpc:
         clamped = fz_used != float(fz_target)
 
         e_R = orientation_error(qt, R_SP)
-        ang = float(np.linalg.norm(e_R))
+        ang = math.sqrt(float(e_R @ e_R))
         e_c = e_R if ang <= c.max_orientation_error else e_R * (c.max_orientation_error / ang)
         if self._anchor is None:
             self._anchor = p_SP.copy()
@@ -566,7 +567,7 @@ class HybridForceOrientationMpc:
         assemble_qp(
             self._Q, self._b, self._A_task, self._H_const, self._A_smooth_first, self._Dh,
             Jw, Tt, a, e_c, e_t, self._c_orient, self._c_tang,
-            np.clip(v, -self.v_limit, self.v_limit), self.q_nominal - base,
+            np.minimum(np.maximum(v, -self.v_limit), self.v_limit), self.q_nominal - base,
             force_mode, M_F, f_err, v_normal, k_row, b_hat,
             c.w_orientation, c.w_tangential, c.w_force, c.w_normal_velocity, c.w_smooth,
             c.w_posture, c.slack_l1, c.slack_l2,
@@ -607,7 +608,7 @@ class HybridForceOrientationMpc:
         tau = np.zeros(n)
         if c.feedforward_torque:
             n_W = self._R_WS @ nrm
-            tau = J[3:].T @ (n_W * float(np.clip(f_pred[0], 0.0, cap)))
+            tau = J[3:].T @ (n_W * min(max(float(f_pred[0]), 0.0), cap))
         self._last_q_cmd = q_cmd.copy()
         diag = MpcDiagnostics(
             status=_STATUS_OK,
@@ -622,7 +623,7 @@ class HybridForceOrientationMpc:
             fz_predicted=f_pred,
             force_slack=slack,
             orientation_error_rad=ang,
-            tangential_error_m=float(np.linalg.norm(e_t)),
+            tangential_error_m=math.hypot(float(e_t[0]), float(e_t[1])),
             normal_velocity=float(a @ u0),
             joint_velocity=u0,
             stiffness=k_hat,

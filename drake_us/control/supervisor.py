@@ -125,7 +125,7 @@ class SupervisorState:
             fault=fault,
             phase_start_s=float(a[2]),
             low_force_since_s=float(a[3]),
-            hold_quat=tuple(float(v) for v in a[4:8]),
+            hold_quat=tuple(a[4:8].tolist()),
             stop_requested=bool(a[8] > 0.5),
             ft_fingerprint=float(a[10]),
             ft_repeat_since_s=float(a[11]),
