@@ -272,3 +272,40 @@ def test_writers_produce_tables_csv_json_and_pictures(tmp_path):
     assert sum(line.startswith("all,") for line in lines) == 9  # 8 rows + 1 state row
     with np.load(tmp_path / "intra-patient" / "errors.npz", allow_pickle=False) as z:
         assert z["mc_50__pose"].shape == (200,)
+
+
+def test_region_coverage_of_a_gaussian_meets_the_nominal_mass():
+    """One Gaussian component fitted to Gaussian nodes: the mass reading's measured coverage of
+    held-out true nodes is its nominal level, the literal reading covers almost nothing in 50-D,
+    and the test at the GMR prediction is more lenient than at the true node."""
+    from drake_us.evaluation.harness import region_coverage
+    from drake_us.evaluation.models import TaskModels
+    from drake_us.skills.policy import GmmSkillPolicy
+
+    rng = np.random.default_rng(0)
+    mix = np.eye(50) + 0.3 * rng.normal(size=(50, 50)) / 7  # correlated components
+
+    def nodes(n):
+        z = rng.normal(size=(n, 50)) @ mix
+        q = np.c_[np.ones(n), 0.01 * z[:, 40:43]]  # a near-identity rotation: nearly linear
+        return z[:, :40], np.c_[q / np.linalg.norm(q, axis=1, keepdims=True), z[:, 43:49]]
+
+    V, W = nodes(8000)
+    Vh, Wh = nodes(3000)
+    pol = GmmSkillPolicy(n_components=1, n_init=1, reg_covar=1e-6, seed=0).fit(V, W)
+
+    class _Skill:
+        policy = pol
+
+    models = TaskModels(_Skill(), None, V, W, "k", False, 0.0, len(V))  # type: ignore[arg-type]
+    cov = region_coverage(models, Vh, Wh, MeasureSettings(sigmas=(1.0, 2.0, 3.0)))
+    for m, nominal, tol in (("1", 0.6827, 0.03), ("2", 0.9545, 0.02), ("3", 0.9973, 0.006)):
+        c = cov["mass"][m]
+        assert c["nominal"] == pytest.approx(nominal, abs=1e-4)
+        assert c["held_out_true"] == pytest.approx(nominal, abs=tol), (m, c)
+        assert c["train_true"] == pytest.approx(nominal, abs=tol), (m, c)
+        assert c["at_gmr_prediction"] >= c["held_out_true"]
+        assert cov["literal"][m]["held_out_true"] < 0.01
+        assert np.isnan(cov["literal"][m]["nominal"])
+    # ŵ is the conditional mean: tested there, the 1-sigma region holds far more than 68 %.
+    assert cov["mass"]["1"]["at_gmr_prediction"] > cov["mass"]["1"]["held_out_true"] + 0.1

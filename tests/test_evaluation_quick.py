@@ -124,3 +124,18 @@ def test_cli_errors_are_one_line(quick_run, tmp_path, capsys):
     assert "unknown task 'inter-foo'" in err and len(err.strip().splitlines()) == 1
     assert main(["evaluate", "--data", data, "--out", str(tmp_path), "--sigmas", "0"]) == 2
     assert "sigmas must be positive" in capsys.readouterr().err
+
+
+def test_evaluate_without_out_writes_to_runs_evaluate_and_says_so(quick_run, tmp_path,
+                                                                 monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    rc = main(["evaluate", "--quick", "--data", str(quick_run / "quick.h5"), "--models",
+               str(quick_run / "models"), "--tasks", "inter-bmi", "--tsne-nodes", "0",
+               "--no-progress"])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "outputs -> runs/evaluate" in err
+    out = tmp_path / "runs" / "evaluate"
+    assert (out / "inter-bmi" / "table.md").is_file() and (out / "summary.md").is_file()
+    assert _rows(out, "inter-bmi")["info"]["models_reused"]  # the cache given by --models
+    assert not (tmp_path / "docs").exists()

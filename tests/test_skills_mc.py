@@ -112,7 +112,8 @@ def test_infonce_with_the_pool_prior_does_not_get_worse_with_more_samples():
 def test_the_prior_is_fitted_only_when_used_and_the_same_at_load(fitted):
     mc, V, _ = fitted
     assert mc.pool_log_prior_ is None and "pool_log_prior" not in mc.get_params_arrays()
-    on = McBaseline.from_arrays({**mc.settings(), "prior_weight": 1.0}, mc.get_params_arrays())
+    on = McBaseline.from_arrays({**mc.settings(), "prior_weight": 1.0, "objective": "infonce"},
+                                mc.get_params_arrays())
     assert on.pool_log_prior_ is None  # not fitted at load (start-up)
     on.predict(V[:2], 8, np.random.default_rng(0))
     ref = on.pool_log_prior_
@@ -124,10 +125,13 @@ def test_the_prior_is_fitted_only_when_used_and_the_same_at_load(fitted):
 
 
 def test_objective_is_a_setting_and_old_models_read_as_infonce(fitted):
+    from drake_us.skills import recipe
+
     mc, V, W = fitted
-    assert mc.objective == "infonce" and mc.settings()["objective"] == "infonce"
+    assert mc.objective == "kernel" == recipe.MC_OBJECTIVE  # the default, chosen by measurement
+    assert mc.settings()["objective"] == "kernel"
     settings = {k: v for k, v in mc.settings().items()
-                if k not in ("objective", "hard_negatives", "hard_scale")}
+                if k not in ("objective", "hard_negatives", "hard_scale", "kernel_width")}
     old = McBaseline.from_arrays(settings, mc.get_params_arrays())
     assert old.objective == "infonce"
     assert McBaseline.from_arrays({**settings, "objective": "similarity"},
@@ -139,3 +143,20 @@ def test_objective_is_a_setting_and_old_models_read_as_infonce(fitted):
     nce = McBaseline(hidden=(32,), epochs=2, batch_size=128, seed=0,
                      objective="infonce").fit(V[:600], W[:600])
     assert nce.loss_history_[-1] < nce.loss_history_[0]
+
+
+def test_kernel_scorer_improves_with_more_samples_and_ranks_near_misses():
+    V, W = _data(1600, seed=2)
+    mc = McBaseline(hidden=(64, 64), epochs=15, batch_size=128, seed=0,
+                    objective="kernel").fit(V[:1200], W[:1200])
+    err = _best_of_n_errors(mc, V[1200:], W[1200:], (10, 100, 1000))
+    assert err[2] <= err[1] <= err[0], err
+    assert err[2] < 0.6 * err[0], err
+    assert mc.loss_history_[-1] < mc.loss_history_[0]
+    s = mc.score(V[1200:1300], np.stack([W[1200:1300], W[1200:1300] + 0.5 * W.std(0)], 1))
+    assert np.mean(s[:, 0] > s[:, 1]) > 0.75  # held-out frames: chance is 0.5
+    assert mc.settings()["kernel_width"] == 0.5
+    with pytest.raises(PolicyError, match="kernel_width"):
+        McBaseline(kernel_width=0.0)
+    back = McBaseline.from_arrays(mc.settings(), mc.get_params_arrays())
+    assert back.objective == "kernel" and back.kernel_width == 0.5

@@ -29,7 +29,9 @@ from drake_us.evaluation.settings import (
     quick_settings,
     with_overrides,
 )
+from drake_us.skills import recipe
 from drake_us.skills.mae import MaeConfigError
+from drake_us.skills.mc import OBJECTIVES
 from drake_us.skills.training import MaeTrainConfig, TrainingError
 
 DEFAULT_OUT = Path("runs/evaluate")
@@ -72,8 +74,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--state-components", type=int, default=None,
                    help="K of the state-conditioned policy")
     g.add_argument("--mc-epochs", type=int, default=None, help="MC scorer epochs")
-    g.add_argument("--mc-objective", choices=("similarity", "infonce"), default=None,
-                   help="MC scorer training (default infonce; similarity: hard negatives)")
+    g.add_argument("--mc-objective", choices=OBJECTIVES, default=None,
+                   help=f"MC scorer training (default {recipe.MC_OBJECTIVE}; docs/skills.md)")
     g.add_argument("--width", type=int, default=None, help="MAE encoder width")
     g.add_argument("--depth", type=int, default=None, help="MAE encoder blocks")
     g.add_argument("--feature", default=None,

@@ -20,6 +20,7 @@ from drake_us.cli import CliError
 from drake_us.demos.dataset import DatasetError, file_sha256
 from drake_us.skills import recipe
 from drake_us.skills.mae import MaeConfigError
+from drake_us.skills.mc import OBJECTIVES
 from drake_us.skills.model import MANIFEST, ModelLoadError, SkillModel
 from drake_us.skills.pipeline import fit_skill_model, load_split_arrays
 from drake_us.skills.policy import PolicyError
@@ -102,8 +103,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--mc-epochs", type=int, default=None, help="default: the recipe")
     g.add_argument("--mc-hidden", type=_int_list, default=None,
                    help="scorer hidden widths, comma-separated (default: the recipe)")
-    g.add_argument("--mc-objective", choices=("similarity", "infonce"), default="infonce",
-                   help="scorer training (default infonce; similarity: regressed, hard negatives)")
+    g.add_argument("--mc-objective", choices=OBJECTIVES, default=recipe.MC_OBJECTIVE,
+                   help=f"scorer training (default {recipe.MC_OBJECTIVE}; kernel: regressed "
+                        "bounded similarity with near misses; similarity: regressed negative "
+                        "squared distance; infonce: contrastive, in-batch negatives)")
     g.add_argument("--mc-candidates", type=int, default=50, help="default N (50..10000)")
     p.set_defaults(func=run)
 

@@ -8,6 +8,7 @@ from typing import Any
 
 from drake_us.skills import recipe
 from drake_us.skills.mae import MaeConfig
+from drake_us.skills.mc import OBJECTIVES
 from drake_us.skills.training import MaeTrainConfig
 
 PAPER_MC_SAMPLES = (50, 100, 200, 500, 1000, 2000, 5000, 10000)
@@ -29,8 +30,8 @@ class TrainSettings:
     components/n_init/reg_covar: the image-only GMM policy (the paper: K = 16); gmm_max_nodes:
     both GMMs are fitted on at most this many evenly spaced training nodes (None: all).
     state_components: K of the state-conditioned policy ``(v_t, w_t) -> w_{t+1}`` (60-D nodes).
-    mc_epochs/mc_hidden/mc_objective: the MC scorer (``infonce``: the contrastive scorer, default;
-    ``similarity``: regressed similarity with hard negatives; drake_us.skills.mc).
+    mc_epochs/mc_hidden/mc_objective: the MC scorer (the recipe's objective by default;
+    ``kernel``, ``similarity`` or ``infonce``: drake_us.skills.mc).
     """
 
     mae: MaeConfig = field(default_factory=lambda: recipe.MAE_RECIPE)
@@ -43,7 +44,7 @@ class TrainSettings:
     state_components: int = 16
     mc_epochs: int = recipe.MC_EPOCHS
     mc_hidden: tuple[int, ...] = recipe.MC_HIDDEN
-    mc_objective: str = "infonce"
+    mc_objective: str = recipe.MC_OBJECTIVE
 
     def __post_init__(self) -> None:
         if self.components < 1 or self.state_components < 1 or self.n_init < 1:
@@ -52,8 +53,8 @@ class TrainSettings:
             raise SettingsError(f"mc_epochs must be >= 1, got {self.mc_epochs}")
         if self.mae_max_images is not None and self.mae_max_images < 16:
             raise SettingsError(f"mae_max_images must be >= 16, got {self.mae_max_images}")
-        if self.mc_objective not in ("similarity", "infonce"):
-            raise SettingsError(f"mc_objective must be similarity or infonce, got "
+        if self.mc_objective not in OBJECTIVES:
+            raise SettingsError(f"mc_objective must be one of {', '.join(OBJECTIVES)}, got "
                                 f"{self.mc_objective!r}")
         if not self.reg_covar > 0:
             raise SettingsError(f"reg_covar must be > 0, got {self.reg_covar}")

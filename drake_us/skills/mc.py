@@ -3,27 +3,35 @@
 The scorer ``s(v, w)`` says how well a candidate ``w = (p, f)`` (quaternion + wrench, SI units)
 fits an image feature ``v``. Online, N candidates are drawn uniformly from the training ``w``
 (the empirical training distribution) and the best-scoring one is returned; N is configurable
-(50 .. 10,000). Two training objectives (``objective``):
+(50 .. 10,000). Three training objectives (``objective``); write ``d2 = |w_c - w_i|^2 / 10`` for
+the mean square distance, in standardised units, between a candidate ``w_c`` and the true
+``w_i`` of ``v_i``. The two regressed objectives train on the same candidates: for each true
+pair the ``group_size`` training ``w`` of its group (itself included) plus ``hard_negatives``
+near misses ``w_i + noise`` (noise scales log-uniform in ``hard_scale``), so the scorer learns
+to rank near misses, not only to tell the true pair from a random one.
 
-- ``similarity`` (DESIGN.md point 5; not yet the default: on the benchmark it under-fits and
-  is worse than the training mean, docs/skills.md): the scorer regresses the negative squared
-  distance ``-|w_c - w_i|^2 / 10`` (standardised units) between a candidate ``w_c`` and the
-  true ``w_i`` of ``v_i``. The candidates of each true pair are ``group_size - 1`` other
-  training ``w`` of the batch plus ``hard_negatives`` near misses ``w_i + noise`` (noise scales
-  log-uniform in ``hard_scale``): it learns to rank near misses, not only to tell the true
-  pair from a random one. The optimal regressor is ``-E[|w_c - w|^2 | v]``, whose arg-max over
-  candidates is the candidate closest to the posterior mean, so best-of-N does not get worse as
-  N grows (it converges to the nearest pool point to that mean).
-- ``infonce`` (the default): the cross-entropy of picking ``w_i`` among its group's candidates
-  (in-batch negatives drawn from the training ``w``). Its optimum is ``log p(w|v) / p(w)`` up to
-  a per-image constant, whose arg-max over many candidates favours tail values of ``w`` (rare
-  ``w`` get the largest ratio): alone, best-of-N degrades with N (measured, docs/skills.md).
-  As an option the candidates are ranked by ``s(v, w) + prior_weight · log p̂(w)``, with ``p̂``
-  a Gaussian mixture fitted to the candidate pool (``prior_components``, full covariances, in
-  standardised units): with ``prior_weight = 1`` that is ``log p(w|v)`` up to a constant, so
-  best-of-N approaches the posterior mode as N grows. Measured on the benchmark it lowers the
-  pose error but raises the force error (docs/skills.md), so the default stays 0 (the
-  uncorrected scorer).
+- ``kernel`` (the default, :data:`drake_us.skills.recipe.MC_OBJECTIVE`): the score is a logit
+  fitted by binary cross-entropy to the bounded similarity ``exp(-d2 / (2 kernel_width^2))``.
+  The optimum is ``sigmoid(s) = E[exp(-d2 / 2s^2) | v]``, the posterior of ``w`` smoothed by a
+  Gaussian of width ``kernel_width``: arg-max over more candidates approaches its mode, so
+  best-of-N does not get worse with N, and the target's bound keeps the far, rarely trained
+  candidates (where an MLP extrapolates) from out-scoring the near ones. Measured on
+  intra-patient it improves or stays level from N = 50 to 10,000 (docs/skills.md).
+- ``similarity``: the squared error against ``-d2``. Its optimum ``-E[d2 | v]`` has its arg-max
+  at the candidate nearest the posterior mean -- *if* the scorer fits; the unbounded quadratic
+  target is hard for a ReLU MLP far from the data, and on the benchmark best-of-N gets worse
+  with N (docs/skills.md).
+- ``infonce`` (the earlier default): the cross-entropy of picking ``w_i`` among its group's
+  candidates (in-batch negatives drawn from the training ``w``). Its optimum is
+  ``log p(w|v) / p(w)`` up to a per-image constant, whose arg-max over many candidates favours
+  tail values of ``w`` (rare ``w`` get the largest ratio): alone, best-of-N degrades with N
+  (measured, docs/skills.md). As an option the candidates are ranked by
+  ``s(v, w) + prior_weight · log p̂(w)``, with ``p̂`` a Gaussian mixture fitted to the candidate
+  pool (``prior_components``, full covariances, in standardised units): with
+  ``prior_weight = 1`` that is ``log p(w|v)`` up to a constant, so best-of-N approaches the
+  posterior mode as N grows. Measured on the benchmark it lowers the pose error but raises the
+  force error (docs/skills.md), so its default is 0 (the uncorrected scorer). The prior applies
+  to ``infonce`` only.
 
 (Groups bound the cost: all-pairs scoring of a whole batch grows with its square.)
 
@@ -42,7 +50,7 @@ from drake_us.skills.policy import W_DIM, PolicyError, _as_matrix, canonical_w
 
 FloatArray = NDArray[np.float64]
 N_RANGE = (1, 100_000)
-OBJECTIVES = ("similarity", "infonce")
+OBJECTIVES = ("kernel", "similarity", "infonce")
 
 
 class McBaseline:
@@ -54,10 +62,12 @@ class McBaseline:
         epochs, batch_size, lr, weight_decay: training (AdamW) settings.
         group_size: candidates per contrastive choice (1 true + group_size - 1 mismatched).
         temperature: InfoNCE temperature.
-        objective: ``similarity`` (regressed negative squared distance, hard negatives) or
-            ``infonce`` (see the module docstring).
-        hard_negatives: near-miss candidates per true pair (``similarity``).
+        objective: ``kernel`` (regressed bounded similarity), ``similarity`` (regressed
+            negative squared distance) or ``infonce`` (contrastive; see the module docstring).
+        hard_negatives: near-miss candidates per true pair (``kernel``, ``similarity``).
         hard_scale: (low, high) standard deviations, in standardised units, of the near misses.
+        kernel_width: width ``s`` of the ``kernel`` target ``exp(-d2 / 2 s^2)``, standardised
+            units (root mean square per component of ``w``).
         prior_weight: weight of the pool density's log in the ranking (``infonce``; 0: off).
         prior_components: Gaussian components of that density.
         max_pool: at most this many training ``w`` are kept as the candidate pool (evenly spaced).
@@ -67,9 +77,10 @@ class McBaseline:
     def __init__(self, hidden: tuple[int, ...] = (256, 64), n_candidates: int = 50,
                  epochs: int = 10, batch_size: int = 256, group_size: int = 32,
                  lr: float = 1e-3, weight_decay: float = 1e-4, temperature: float = 1.0,
-                 max_pool: int = 20000, seed: int = 0, objective: str = "infonce",
+                 max_pool: int = 20000, seed: int = 0, objective: str = "kernel",
                  hard_negatives: int = 16, hard_scale: tuple[float, float] = (0.03, 1.0),
-                 prior_weight: float = 0.0, prior_components: int = 16) -> None:
+                 kernel_width: float = 0.5, prior_weight: float = 0.0,
+                 prior_components: int = 16) -> None:
         self.hidden = tuple(int(h) for h in hidden)
         self.n_candidates = int(n_candidates)
         self.epochs = int(epochs)
@@ -90,6 +101,9 @@ class McBaseline:
         if self.hard_negatives < 0 or not 0 < lo <= hi:
             raise PolicyError("MC: hard_negatives must be >= 0 and 0 < hard_scale[0] <= [1]")
         self.hard_scale = (lo, hi)
+        self.kernel_width = float(kernel_width)
+        if not (np.isfinite(self.kernel_width) and self.kernel_width > 0):
+            raise PolicyError(f"MC: kernel_width must be finite and > 0, got {kernel_width!r}")
         self.prior_weight = float(prior_weight)
         self.prior_components = int(prior_components)
         if not (np.isfinite(self.prior_weight) and self.prior_weight >= 0) \
@@ -106,7 +120,8 @@ class McBaseline:
                 "weight_decay": self.weight_decay, "temperature": self.temperature,
                 "max_pool": self.max_pool, "seed": self.seed, "objective": self.objective,
                 "hard_negatives": self.hard_negatives, "hard_scale": list(self.hard_scale),
-                "prior_weight": self.prior_weight, "prior_components": self.prior_components}
+                "kernel_width": self.kernel_width, "prior_weight": self.prior_weight,
+                "prior_components": self.prior_components}
 
     def _build(self, v_dim: int) -> nn.Sequential:
         layers: list[nn.Module] = []
@@ -149,7 +164,7 @@ class McBaseline:
                     loss = nn.functional.cross_entropy(scores.reshape(-1, g_size),
                                                        torch.arange(g_size).repeat(idx.shape[0]))
                 else:
-                    loss = self._similarity_loss(net, vt[idx], wt[idx], g)
+                    loss = self._regression_loss(net, vt[idx], wt[idx], g)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
@@ -177,13 +192,18 @@ class McBaseline:
         gm = GaussianMixture(k, covariance_type="full", reg_covar=1e-4, random_state=self.seed)
         return gm.fit(z).score_samples(z)
 
-    def _similarity_loss(self, net: nn.Sequential, v: torch.Tensor, w: torch.Tensor,
+    def _regression_loss(self, net: nn.Sequential, v: torch.Tensor, w: torch.Tensor,
                          g: torch.Generator) -> torch.Tensor:
-        """Regress ``-|w_c - w_i|^2 / 10`` for in-group and near-miss candidates of each true
-        pair; ``v [G, n, dv]``, ``w [G, n, 10]`` standardised."""
+        """The regressed objectives (``similarity``, ``kernel``) on the in-group and near-miss
+        candidates of each true pair; ``v [G, n, dv]``, ``w [G, n, 10]`` standardised.
+
+        ``d2 = |w_c - w_i|^2 / 10`` (mean square per standardised component). ``similarity``:
+        squared error against ``-d2``. ``kernel``: binary cross-entropy of the score (a logit)
+        against ``exp(-d2 / (2 kernel_width^2))``.
+        """
         scores = self._pair_scores(net, v, w)  # [G, n, n]
-        target = -((w[:, :, None, :] - w[:, None, :, :]) ** 2).sum(-1) / W_DIM
-        loss = ((scores - target) ** 2).mean()
+        d2 = ((w[:, :, None, :] - w[:, None, :, :]) ** 2).sum(-1) / W_DIM
+        loss = self._target_loss(scores, d2)
         if self.hard_negatives > 0:
             gg, n, _ = w.shape
             lo, hi = np.log(self.hard_scale[0]), np.log(self.hard_scale[1])
@@ -196,10 +216,15 @@ class McBaseline:
             h = (v @ first.weight[:, :dv].T)[:, :, None, :] + cand @ first.weight[:, dv:].T \
                 + first.bias
             s_hard = net[1:](h).squeeze(-1)  # [G, n, H]
-            t_hard = -(noise ** 2).sum(-1) / W_DIM
             # Both sets weigh alike: near misses are what arg-max over many samples must rank.
-            loss = 0.5 * loss + 0.5 * ((s_hard - t_hard) ** 2).mean()
+            loss = 0.5 * loss + 0.5 * self._target_loss(s_hard, (noise ** 2).sum(-1) / W_DIM)
         return loss
+
+    def _target_loss(self, scores: torch.Tensor, d2: torch.Tensor) -> torch.Tensor:
+        if self.objective == "kernel":
+            target = torch.exp(-d2 / (2.0 * self.kernel_width ** 2))
+            return nn.functional.binary_cross_entropy_with_logits(scores, target)
+        return ((scores + d2) ** 2).mean()
 
     @staticmethod
     def _pair_scores(net: nn.Sequential, v: torch.Tensor, w: torch.Tensor) -> torch.Tensor:

@@ -27,3 +27,8 @@ GMM_N_INIT = 1  # EM starts of the GMM (K = 16 full covariances)
 GMM_MAX_NODES: int | None = 20000  # evenly spaced nodes the GMMs and the MC are fitted on
 MC_EPOCHS = 8
 MC_HIDDEN = (128, 128)
+# The MC scorer's objective (drake_us.skills.mc): ``kernel`` -- regress the bounded similarity
+# exp(-d^2 / 2 s^2) to the true w on in-batch and near-miss candidates -- is the one whose
+# best-of-N does not get worse as N grows; chosen on held-out training demonstrations of the
+# intra-patient task (docs/skills.md, MC baseline; benchmarks/bench_mc_objectives.py).
+MC_OBJECTIVE = "kernel"
