@@ -149,15 +149,18 @@ def test_training_a_relative_model_with_a_reused_encoder(tiny_encoder, tmp_path)
     model = fit_skill_model(images, W, ep, encoder=enc, target="relative", horizon_s=0.5,
                             rate_hz=10.0, policy_kwargs={"n_components": 2, "n_init": 1},
                             train_mc=False, bic_ks=(), progress=False)
-    assert model.encoder is enc and model.target == "relative" and model.horizon_s == 0.5
+    # the encoder is reused (its numpy form, with the same torch module inside)
+    assert model.encoder.torch_encoder is enc and model.target == "relative"
+    assert model.horizon_s == 0.5
     rep = model.metadata["training"]
     assert rep["mae"]["reused"] and rep["horizon_frames"] == 5
     rows, W_rel = relative_targets(W, ep, 5)
     assert rep["n_nodes_relative"] == rows.size == 120 - 3 * 5
     # the GMM was fitted on (v_t, w_rel(t)) nodes: its w-mean is theirs
-    ref = GmmSkillPolicy(n_components=2, n_init=1).fit(enc.features(images)[rows], W_rel)
-    np.testing.assert_allclose(model.policy.predict(enc.features(images[:4])).w,
-                               ref.predict(enc.features(images[:4])).w, atol=1e-8)
+    feats = model.encoder.features  # the features the pipeline fits on (numpy encoder)
+    ref = GmmSkillPolicy(n_components=2, n_init=1).fit(feats(images)[rows], W_rel)
+    np.testing.assert_allclose(model.policy.predict(feats(images[:4])).w,
+                               ref.predict(feats(images[:4])).w, atol=1e-8)
     # the model directory records the target kind; it round-trips
     model.save(tmp_path / "m")
     cfg = json.loads((tmp_path / "m" / "config.json").read_text())
