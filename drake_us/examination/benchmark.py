@@ -293,8 +293,12 @@ def scan_options(ep: Episode) -> ScanOptions:
         policy=ep.policy, placement=ep.placement.overrides(), demos_data=ep.demos_data)
 
 
-def run_episode(ep: Episode) -> dict:
+def run_episode(ep: Episode, extra=None) -> dict:
     """Builds, simulates and scores one episode; a plain dict (JSON-ready except ``trace``).
+
+    ``extra(builder, station, systems)``: more systems for the diagram
+    (``build_scan_diagram``'s ``extra``; e.g. DAgger's shadow expert); what it returned is
+    ``result["extra"]`` (then the result is for this process only).
 
     Keys: the episode (volunteer, case, policy, seed, split, placement in degrees/mm, redraws),
     the scores (``EpisodeScores.as_dict``: long-axis/short-axis acquired, time, longest hold,
@@ -314,7 +318,8 @@ def run_episode(ep: Episode) -> dict:
         raise BenchmarkError(f"scenario {opts.scenario}: {e}") from None
     scenario.meshcat.enabled = False
     model = _model(scenario) if ep.policy in MODEL_POLICIES else None
-    diagram, parts = build_scan_diagram(scenario, model, opts, episode_recorder=True)
+    diagram, parts = build_scan_diagram(scenario, model, opts, episode_recorder=True,
+                                        extra=extra)
     timing = simulate_scan(diagram, parts, scenario, opts)
     control = logs_to_arrays(parts["sinks"], timing["context"])
     control["policy_fz"] = np.asarray(control["policy_wrench"])[:, 2]
@@ -348,6 +353,8 @@ def run_episode(ep: Episode) -> dict:
            "cpu_time_s": timing["cpu_time_s"]}
     if ep.trace:
         out["trace"] = episode_trace(run, scorer)
+    if extra is not None:
+        out["extra"] = parts["extra"]
     return out
 
 

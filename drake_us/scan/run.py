@@ -206,10 +206,15 @@ def demo_w(path: str | Path, volunteer: int, align_s: float = DEMO_ALIGN_S) -> l
 
 
 def build_scan_diagram(scenario, model, options: ScanOptions, meshcat=None,
-                       video_path: Path | None = None, episode_recorder: bool = False):
+                       video_path: Path | None = None, episode_recorder: bool = False,
+                       extra=None):
     """(diagram, parts) with parts: station, systems, sinks, recorder, scenario and, with
     ``episode_recorder``, ``episode_recorder`` (the per-frame arrays the examination scores
     read: ``drake_us.systems.episode_recorder.EpisodeRecorder``; else None).
+
+    ``extra(builder, station, systems)``, if given, adds more systems before the diagram is
+    built (e.g. DAgger's shadow expert, ``drake_us.systems.dagger.AddShadowExpert``); what it
+    returns is ``parts["extra"]``.
 
     The controller and the skill take their settings from ``scenario`` (its ``controller:`` and
     ``skill:`` sections), exactly as ``AddSkillScanController(..., scenario=...)`` does for any
@@ -235,10 +240,11 @@ def build_scan_diagram(scenario, model, options: ScanOptions, meshcat=None,
                          ("ultrasound.labels", "labels")):
             builder.Connect(station.GetOutputPort(src), episode.GetInputPort(dst))
         builder.Connect(systems.controller.GetOutputPort("phase"), episode.GetInputPort("phase"))
+    added = extra(builder, station, systems) if extra is not None else None
     diagram = builder.Build()
     diagram.set_name("closed_loop_scan")
     return diagram, {"station": station, "systems": systems, "sinks": sinks, "recorder": rec,
-                     "scenario": scenario, "episode_recorder": episode}
+                     "scenario": scenario, "episode_recorder": episode, "extra": added}
 
 
 #: The policies a scan can run: the learned skill, the synthetic sonographer (reads the
