@@ -88,6 +88,34 @@ def test_bad_names_are_one_clear_error(tmp_path, capsys):
     assert not (tmp_path / "o").exists()  # nothing written
 
 
+def test_named_models_sit_side_by_side_in_one_plan(tmp_path):
+    """``skill:NAME`` runs ``models[NAME]``; plain ``skill`` the --model one; the same episodes
+    (placement, seed) for every policy; a named policy without its model is refused."""
+    from drake_us.examination.benchmark import base_policy, scan_options
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    plan = make_plan("tiny", policies=["hold", "skill", "skill:new"], model_dir=a,
+                     models={"new": b})
+    eps = {e.policy: e for e in plan.episodes}
+    assert list(eps) == ["hold", "skill", "skill:new"]
+    assert eps["skill"].model_dir == str(a) and eps["skill:new"].model_dir == str(b)
+    assert eps["hold"].model_dir == str(a)
+    assert len({(e.placement, e.seed) for e in plan.episodes}) == 1
+    assert base_policy("skill:new") == "skill" and scan_options(eps["skill:new"]).policy == \
+        "skill"
+    with pytest.raises(BenchmarkError, match="skill:NAME needs --models"):
+        make_plan("tiny", policies=["skill:new"])
+    with pytest.raises(BenchmarkError, match="unknown policy 'expert:new'"):
+        make_plan("tiny", policies=["expert:new"], models={"new": b})
+    with pytest.raises(BenchmarkError, match="no such model directory"):
+        make_plan("tiny", policies=["skill:x"], models={"x": tmp_path / "missing"})
+    with pytest.raises(SystemExit):  # argparse: not NAME=DIR
+        cli_main(["examine", "--preset", "tiny", "--policies", "skill:new", "--models", "new",
+                  "--out", str(tmp_path / "o")])
+
+
 def test_outputs_from_the_tiny_results(tiny_plan, tiny_results, tmp_path):
     from drake_us.examination.benchmark import results_document, write_json
     from drake_us.examination.pictures import draw_pictures, save_traces

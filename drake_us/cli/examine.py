@@ -57,12 +57,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scan-s", type=float, default=None,
                    help="scan-phase length in seconds (default: the preset's)")
     p.add_argument("--model", default=None, help="skill model directory (default: shipped)")
+    p.add_argument("--models", type=_named_dirs, default=None, metavar="NAME=DIR[,...]",
+                   help="named model directories: policy skill:NAME (or mc:NAME) runs that "
+                        "model, so several models sit side by side in one run")
     p.add_argument("--demos-data", default=None,
                    help="demonstrations for the w distance and the pictures (default "
                         "data/benchmark.h5 if present)")
     p.add_argument("--no-pictures", action="store_true", help="no pictures, no traces.npz")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
+
+
+def _named_dirs(s: str) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for part in (x.strip() for x in s.split(",") if x.strip()):
+        name, sep, d = part.partition("=")
+        if not sep or not name.strip() or not d.strip():
+            raise argparse.ArgumentTypeError(f"expected NAME=DIR[,NAME=DIR...], got {part!r}")
+        if name.strip() in out:
+            raise argparse.ArgumentTypeError(f"model name {name.strip()!r} given twice")
+        out[name.strip()] = d.strip()
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -79,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
         plan = make_plan(args.preset, policies=policies, seed=args.seed,
                          volunteers=args.volunteers, cases=args.cases, scan_s=args.scan_s,
                          model_dir=args.model, demos_data=args.demos_data,
-                         trace=not args.no_pictures)
+                         trace=not args.no_pictures, models=args.models)
     except BenchmarkError as e:
         raise CliError(str(e)) from None
     n = len(plan.episodes)

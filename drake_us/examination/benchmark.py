@@ -175,12 +175,31 @@ class Plan:
     unreachable: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
 
 
-def check_policies(policies: Sequence[str], where: str = "--policies") -> tuple[str, ...]:
+def base_policy(policy: str) -> str:
+    """The wiring of a policy name: ``skill:NAME`` (a named model, ``make_plan(models=)``) is
+    ``skill``, ``mc:NAME`` is ``mc``; the plain names are themselves."""
+    return policy.split(":", 1)[0]
+
+
+def check_policies(policies: Sequence[str], where: str = "--policies",
+                   models: dict[str, str] | None = None) -> tuple[str, ...]:
+    """The policy names, checked: ``POLICIES``, or ``skill:NAME`` / ``mc:NAME`` for a name of
+    ``models``."""
     out = tuple(p.strip() for p in policies if p.strip())
-    bad = [p for p in out if p not in POLICIES]
+    models = models or {}
+
+    def ok(p: str) -> bool:
+        if ":" not in p:
+            return p in POLICIES
+        base, name = p.split(":", 1)
+        return base in MODEL_POLICIES and name in models
+
+    bad = [p for p in out if not ok(p)]
     if bad or not out:
+        named = [f"{b}:{n}" for b in MODEL_POLICIES for n in models]
         raise BenchmarkError(f"{where}: unknown policy {', '.join(map(repr, bad)) or '(none)'}; "
-                             f"choose from {', '.join(POLICIES)}")
+                             f"choose from {', '.join([*POLICIES, *named])}"
+                             + ("" if models else " (skill:NAME needs --models NAME=DIR)"))
     if len(set(out)) != len(out):
         raise BenchmarkError(f"{where}: a policy is named twice ({', '.join(out)})")
     return out
@@ -196,11 +215,22 @@ def get_preset(name: str) -> Preset:
 def make_plan(preset: Preset | str, *, policies: Sequence[str] | None = None, seed: int = 0,
               volunteers: Sequence[int] | None = None, cases: Sequence[int] | None = None,
               scan_s: float | None = None, model_dir: str | Path | None = None,
-              demos_data: str | Path | None = None, trace: bool = True) -> Plan:
+              demos_data: str | Path | None = None, trace: bool = True,
+              models: dict[str, str | Path] | None = None) -> Plan:
     """The episodes of ``preset`` (options override its fields), placements drawn and checked
-    for reach (Drake IK) here: volunteer-major, then case, then policy."""
+    for reach (Drake IK) here: volunteer-major, then case, then policy.
+
+    ``models``: named model directories; a policy ``skill:NAME`` (or ``mc:NAME``) runs the
+    skill (MC) of ``models[NAME]``, so several models sit side by side in one run; plain
+    ``skill`` runs ``model_dir`` (default: the shipped model)."""
     p = get_preset(preset) if isinstance(preset, str) else preset
-    pols = check_policies(policies if policies is not None else p.policies)
+    models = {str(k): str(v) for k, v in (models or {}).items()}
+    for name, d in models.items():
+        if not name or ":" in name or "," in name or "/" in name:
+            raise BenchmarkError(f"--models: bad model name {name!r} (letters, digits, -, _)")
+        if not Path(d).is_dir():
+            raise BenchmarkError(f"--models {name}={d}: no such model directory")
+    pols = check_policies(policies if policies is not None else p.policies, models=models)
     vols = tuple(volunteers) if volunteers is not None else p.volunteers
     for v in vols:
         try:
@@ -233,7 +263,8 @@ def make_plan(preset: Preset | str, *, policies: Sequence[str] | None = None, se
                     volunteer=int(v), placement=rp.placement, policy=pol,
                     seed=episode_seed(seed, v, c), scan_s=scan, align_s=p.align_s,
                     scenario=p.scenario, overrides=p.overrides,
-                    model_dir=None if model_dir is None else str(model_dir),
+                    model_dir=(models[pol.split(":", 1)[1]] if ":" in pol else
+                               None if model_dir is None else str(model_dir)),
                     demos_data=None if demos is None else str(demos), redraws=rp.redraws,
                     trace=trace))
     return plan
@@ -290,7 +321,8 @@ def scan_options(ep: Episode) -> ScanOptions:
         volunteer=ep.volunteer, duration_s=ep.scan_s, align_s=ep.align_s, scenario=ep.scenario,
         overrides=[*ep.overrides, f"random_seed={int(ep.seed)}"], model_dir=ep.model_dir,
         out_dir="unused", headless=True, meshcat=False, video=False, progress=False,
-        policy=ep.policy, placement=ep.placement.overrides(), demos_data=ep.demos_data)
+        policy=base_policy(ep.policy), placement=ep.placement.overrides(),
+        demos_data=ep.demos_data)
 
 
 def run_episode(ep: Episode, extra=None) -> dict:
@@ -308,7 +340,7 @@ def run_episode(ep: Episode, extra=None) -> dict:
     demonstrations), ``finished``, timing (``sim_time_s``, ``wall_time_s``, ``cpu_time_s``) and,
     if ``ep.trace``, ``trace``: per-frame arrays for the pictures.
     """
-    if ep.policy not in POLICIES:
+    if base_policy(ep.policy) not in POLICIES:
         raise BenchmarkError(f"episode policy {ep.policy!r}: choose from {', '.join(POLICIES)}")
     opts = scan_options(ep)
     try:
@@ -317,7 +349,7 @@ def run_episode(ep: Episode, extra=None) -> dict:
     except ScenarioError as e:
         raise BenchmarkError(f"scenario {opts.scenario}: {e}") from None
     scenario.meshcat.enabled = False
-    model = _model(scenario) if ep.policy in MODEL_POLICIES else None
+    model = _model(scenario) if base_policy(ep.policy) in MODEL_POLICIES else None
     diagram, parts = build_scan_diagram(scenario, model, opts, episode_recorder=True,
                                         extra=extra)
     timing = simulate_scan(diagram, parts, scenario, opts)
