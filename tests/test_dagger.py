@@ -195,10 +195,24 @@ def test_dagger_command_end_to_end(tiny_setup, capsys):
     assert r1["nodes_dagger_total"] == len(nodes) == r1["fit_nodes_dagger"] > 0
     assert r1["fit_nodes_demo"] == len(nodes)                       # fraction 0.5
     assert m.metadata["dagger"]["nodes_dagger"] == len(nodes)
+    # a second round continues the run: its nodes grow, round 1's stay
+    rc = cli_main(["dagger", "--model", str(rel), "--data", str(data), "--out", str(out),
+                   "--episodes", "1", "--scan-s", "1.5", "--align-s", "0.5",
+                   "--dagger-fraction", "0.5", "--rounds", "2", "--resume"])
+    assert rc == 0 and json.loads(capsys.readouterr().out)["final_model"] == str(out / "round2")
+    doc = json.loads((out / "dagger.json").read_text())
+    assert [r["round"] for r in doc["rounds"]] == [1, 2]
+    nodes2 = DaggerNodes.load(out / "nodes.npz")
+    assert len(nodes2) == doc["rounds"][1]["nodes_dagger_total"] >= len(nodes)
+    np.testing.assert_array_equal(nodes2.V[:len(nodes)], nodes.V)
+    assert set(nodes2.round.tolist()) <= {1, 2}
+    # a finished run is not overwritten without --resume
+    rc = cli_main(["dagger", "--model", str(rel), "--data", str(data), "--out", str(out)])
+    assert rc == 2 and "--resume" in capsys.readouterr().err
     # a non-relative model and bad options are one clear error
     rc = cli_main(["dagger", "--model", str(d / "nope"), "--data", str(data), "--out",
                    str(out)])
     assert rc == 2 and "no such model directory" in capsys.readouterr().err
-    rc = cli_main(["dagger", "--model", str(rel), "--data", str(data), "--out", str(out),
-                   "--rounds", "0"])
+    rc = cli_main(["dagger", "--model", str(rel), "--data", str(data), "--out",
+                   str(d / "other"), "--rounds", "0"])
     assert rc == 2 and "rounds" in capsys.readouterr().err

@@ -51,6 +51,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="drop DAgger nodes rotating more than this, deg (90)")
     p.add_argument("--seed", type=int, default=0, help="episode draws (0)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (1)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out (same --model, --data, --split) up to "
+                        "--rounds rounds in all")
     p.set_defaults(func=run)
 
 
@@ -62,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"--data {args.data}: no such file")
     if args.out.exists() and not args.out.is_dir():
         raise CliError(f"--out {args.out}: exists and is not a directory")
+    if not args.resume and (args.out / "dagger.json").exists():
+        raise CliError(f"--out {args.out}: holds a DAgger run (use --resume or another --out)")
     if args.workers < 1:
         raise CliError(f"--workers must be >= 1, got {args.workers}")
     if args.seed < 0:
@@ -73,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
                            scan_s=args.scan_s, align_s=args.align_s, scenario=args.scenario,
                            dagger_fraction=args.dagger_fraction, max_angle_deg=args.max_angle)
         doc = run_dagger(args.model, args.data, args.out, split=args.split, cfg=cfg,
-                         workers=args.workers)
+                         workers=args.workers, resume=args.resume)
     except (DaggerError, ModelLoadError, DatasetError, TrainingError, EngineError) as e:
         raise CliError(str(e)) from None
     last = doc["rounds"][-1]

@@ -156,14 +156,38 @@ def demo_nodes(model: SkillModel, data: str | Path, split: str, max_nodes: int |
     return V[rows][g], W[g]
 
 
+def _resume(out: Path, fresh: dict) -> tuple[dict, DaggerNodes, Path]:
+    """(log, nodes, last model) of the run in ``out``, checked against ``fresh``'s settings."""
+    try:
+        doc = json.loads((out / "dagger.json").read_text())
+    except (OSError, ValueError) as e:
+        raise DaggerError(f"--resume: {out / 'dagger.json'}: {e}") from None
+    for k in ("base_model", "data", "split", "horizon_s"):
+        if doc.get(k) != fresh[k]:
+            raise DaggerError(f"--resume: {out} was run with {k} {doc.get(k)!r}, not "
+                              f"{fresh[k]!r}")
+    if not doc.get("rounds"):
+        raise DaggerError(f"--resume: {out} has no finished round")
+    nodes = DaggerNodes.load(out / "nodes.npz")
+    if len(nodes) != doc["rounds"][-1]["nodes_dagger_total"]:
+        raise DaggerError(f"--resume: {out / 'nodes.npz'} holds {len(nodes)} nodes, its log "
+                          f"{doc['rounds'][-1]['nodes_dagger_total']}")
+    doc["config"] = fresh["config"]
+    return doc, nodes, Path(doc["rounds"][-1]["model"])
+
+
 def _progress(say: Callable[[str], None], what: str, n: int, t0: float, done: int) -> None:
     say(f"{what}: {done}/{n} episodes, {time.perf_counter() - t0:.0f} s")
 
 
 def run_dagger(model_dir: str | Path, data: str | Path, out: str | Path, *, split: str =
                "inter-patient", cfg: DaggerConfig = DaggerConfig(), workers: int = 1,
-               log: Callable[[str], None] | None = None) -> dict:
+               log: Callable[[str], None] | None = None, resume: bool = False) -> dict:
     """DAgger rounds from the relative model in ``model_dir`` (see the module docstring).
+
+    ``resume``: continue the run in ``out`` (its ``dagger.json`` and ``nodes.npz``, the same base
+    model, data and split): rounds after its last one, up to ``cfg.rounds`` in all, from its last
+    model with its nodes.
 
     Returns the log (also ``OUT/dagger.json``): per round the model directory, episodes (volunteer,
     case, placement, long-axis acquired, coverage, nodes) and node counts.
@@ -183,7 +207,12 @@ def run_dagger(model_dir: str | Path, data: str | Path, out: str | Path, *, spli
     doc = {"base_model": str(model_dir), "data": str(data), "split": split,
            "config": asdict(cfg), "horizon_s": base.horizon_s, "rounds": []}
     current = Path(model_dir)
-    for r in range(1, cfg.rounds + 1):
+    first = 1
+    if resume:
+        doc, nodes, current = _resume(out, doc)
+        first = len(doc["rounds"]) + 1
+        say(f"resuming after round {first - 1}: {len(nodes)} DAgger nodes, {current}")
+    for r in range(first, cfg.rounds + 1):
         eps = collection_episodes(current, vols, r, cfg)
         period = None
         say(f"round {r}/{cfg.rounds}: {len(eps)} episodes with {current}")
