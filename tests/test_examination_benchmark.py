@@ -131,3 +131,12 @@ def test_outputs_from_the_tiny_results(tiny_plan, tiny_results, tmp_path):
         assert "v13_c1_expert/best_image" in z.files
     for p in draw_pictures(tmp_path, tiny_results):
         assert p.stat().st_size > 5000, p
+
+
+def test_named_model_policies_get_their_own_colours():
+    from drake_us.examination.pictures import COLOURS, policy_colours
+
+    pols = ["hold", "skill", "skill:a", "skill:b", "expert"]
+    cols = policy_colours(pols)
+    assert len(set(cols.values())) == len(pols)
+    assert cols["skill"] == COLOURS["skill"] and cols["skill:a"] not in COLOURS.values()

@@ -31,6 +31,20 @@ from drake_us.views import ScoreConfig, kidney_voxels
 MAX_ROWS = 6
 KIDNEY = (int(Tissue.KIDNEY_CAPSULE), int(Tissue.RENAL_SINUS))
 COLOURS = {"expert": "tab:green", "skill": "tab:blue", "mc": "tab:purple", "hold": "tab:orange"}
+#: Colours of named-model policies (``skill:NAME``, ``mc:NAME``), in order of appearance.
+EXTRA_COLOURS = ("tab:red", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
+
+
+def policy_colours(policies: Sequence[str]) -> dict[str, str]:
+    """A distinct colour per policy: ``COLOURS`` for the plain names, then ``EXTRA_COLOURS``."""
+    out, k = {}, 0
+    for p in policies:
+        if p in COLOURS:
+            out[p] = COLOURS[p]
+        else:
+            out[p] = EXTRA_COLOURS[k % len(EXTRA_COLOURS)]
+            k += 1
+    return out
 
 
 def _groups(results: Sequence[dict]) -> list[tuple[int, int]]:
@@ -97,6 +111,7 @@ def draw_pictures(out_dir: Path, results: Sequence[dict], demos_data: str | None
 
     groups = _groups(results)
     pols = _policies(results)
+    colours = policy_colours(pols)
     if not groups:
         return []
     paths = []
@@ -143,7 +158,7 @@ def draw_pictures(out_dir: Path, results: Sequence[dict], demos_data: str | None
             if r is None:
                 continue
             tr = r["trace"]
-            col = COLOURS.get(p)
+            col = colours[p]
             axes[i, 0].plot(tr["time_s"], tr["angle_deg"], color=col, lw=1.2, label=p)
             axes[i, 1].plot(tr["time_s"], tr["force_N"], color=col, lw=1.2, label=p)
         axes[i, 0].set_ylabel(f"v{v} case {c}\nangle from start (deg)", fontsize=8)
