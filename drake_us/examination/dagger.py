@@ -12,8 +12,8 @@ reads); the nodes are ``OUT/nodes.npz``, the log ``OUT/dagger.json``.
 
 Episodes: round ``r``'s episode ``j`` is a volunteer of the split's training set (drawn from
 ``SeedSequence([seed, r])``) at placement case 1 of ``Reachability(v).placements(2,
-placement_seed)`` with ``placement_seed = DAGGER_PLACEMENT_SEED + 1000 r + j`` (never the
-examination benchmark's seed-0 placements), run like a benchmark episode
+placement_seed)`` with ``placement_seed = DAGGER_PLACEMENT_SEED + 100000 seed + 1000 r + j``
+(never the examination benchmark's placements of its small seeds), run like a benchmark episode
 (``drake_us.examination.benchmark.run_episode``) with the ``skill`` policy.
 """
 
