@@ -283,16 +283,16 @@ def _demos_path(demos_data: str | Path | None) -> Path | None:
 
 #: Per-process caches (a worker runs many episodes): skill models by directory, scorers by
 #: volunteer, demonstrations by (file, volunteer). Their contents are deterministic.
-_MODELS: dict[str, object] = {}
+_MODELS: dict[tuple[str, bool], object] = {}
 _SCORERS: dict[int, EpisodeScorer] = {}
 _DEMOS: dict[tuple[str, int], list[np.ndarray]] = {}
 
 
-def _model(scenario):
-    key = str(scenario.skill.model or "")
+def _model(scenario, mc: bool = True):
+    key = (str(scenario.skill.model or ""), mc)
     if key not in _MODELS:
         try:
-            _MODELS[key] = load_skill_model(scenario.skill)
+            _MODELS[key] = load_skill_model(scenario.skill, mc=mc)
         except ModelLoadError as e:
             raise BenchmarkError(f"--model: {e}") from None
     return _MODELS[key]
@@ -349,7 +349,8 @@ def run_episode(ep: Episode, extra=None) -> dict:
     except ScenarioError as e:
         raise BenchmarkError(f"scenario {opts.scenario}: {e}") from None
     scenario.meshcat.enabled = False
-    model = _model(scenario) if base_policy(ep.policy) in MODEL_POLICIES else None
+    base = base_policy(ep.policy)
+    model = _model(scenario, mc=base == "mc") if base in MODEL_POLICIES else None
     diagram, parts = build_scan_diagram(scenario, model, opts, episode_recorder=True,
                                         extra=extra)
     timing = simulate_scan(diagram, parts, scenario, opts)
