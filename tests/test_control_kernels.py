@@ -59,9 +59,9 @@ def test_assemble_qp_equals_the_kronecker_formulation(force_mode):
     Q = np.zeros((N * n + 1, N * n + 1))
     b = np.zeros(N * n + 1)
     A = np.zeros((5 * N, N * n + 1))
+    M_n, e_n, w_n = (M_F, f_err, w["f"]) if force_mode else (Dh, np.full(N, -0.02), w["nv"])
     K.assemble_qp(Q, b, A, H_const, A_sf, Dh, Jw, Tt, a, e_c, e_t, c_o, c_t, v_clip, dq,
-                  force_mode, M_F, f_err, 0.02, 3750.0, b_hat, w["o"], w["t"], w["f"], w["nv"],
-                  w["s"], w["p"], w["l1"], w["l2"])
+                  M_n, e_n, w_n, 3750.0, b_hat, w["o"], w["t"], w["s"], w["p"], w["l1"], w["l2"])
     Qr, br, Ar = _reference_qp(H_const, A_sf, Dh, Jw, Tt, a, e_c, e_t, c_o, c_t, v_clip, dq,
                                force_mode, M_F, f_err, 0.02, 3750.0, b_hat, w)
     np.testing.assert_allclose(Q, Qr, rtol=1e-12, atol=1e-9 * np.abs(Qr).max())

@@ -131,18 +131,17 @@ def assemble_qp(Q: np.ndarray, b: np.ndarray, A: np.ndarray,
                 Jw: np.ndarray, Tt: np.ndarray, a: np.ndarray,
                 e_c: np.ndarray, e_t: np.ndarray, c_orient: np.ndarray, c_tang: np.ndarray,
                 v_clip: np.ndarray, dq_nominal: np.ndarray,
-                force_mode: bool, M_F: np.ndarray, f_err: np.ndarray, v_normal: float,
-                k_row: float, b_hat: float,
-                w_orientation: float, w_tangential: float, w_force: float,
-                w_normal_velocity: float, w_smooth: float, w_posture: float,
+                M_n: np.ndarray, e_n: np.ndarray, w_n: float, k_row: float, b_hat: float,
+                w_orientation: float, w_tangential: float, w_smooth: float, w_posture: float,
                 slack_l1: float, slack_l2: float) -> None:
     """Writes the cost ``0.5 xᵀQx + bᵀx`` and the task rows ``A`` (5N × (Nn+1)) of the MPC's QP.
 
     Cost (what ``mpc.py`` documents): joint-velocity/smoothness/posture regularisers
     (``H_const``, constant); orientation ``w_o |Jw X_k − c_o,k e_c|²`` and tangential
-    ``w_t |Tt X_k − c_t,k e_t|²`` per knot; normal force ``w_f |M_F (a·X) + f_err|²`` (force
-    mode, ``M_F = k̂ I + b̂ Dh``, ``f_err = f_s + f_dist − f_ref``) or normal velocity
-    ``w_nv |Dh (a·X) − v_n|²``; slack ``slack_l2 s² + slack_l1 s``.
+    ``w_t |Tt X_k − c_t,k e_t|²`` per knot; the normal direction ``w_n |M_n (a·X) + e_n|²``:
+    force mode ``M_n = k̂ I + b̂ Dh``, ``e_n = f_s + f_dist − f_ref``, ``w_n = w_force``;
+    velocity mode ``M_n = Dh``, ``e_n = −v_n``, ``w_n = w_normal_velocity``; slack
+    ``slack_l2 s² + slack_l1 s``.
     Rows: angular rate ``Dh ⊗ Jw`` (3N), normal speed ``Dh ⊗ a`` (N), predicted force
     ``(k_row I + b̂ Dh) ⊗ a`` and −s (N).
     """
@@ -171,30 +170,18 @@ def assemble_qp(Q: np.ndarray, b: np.ndarray, A: np.ndarray,
             acc_t = Tt[0, i] * Tt[0, j] + Tt[1, i] * Tt[1, j]
             W[i, j] = 2.0 * (w_orientation * acc_w + w_tangential * acc_t)
     # Normal-direction term: an N×N matrix G on the knots and a vector h, times a aᵀ / a.
-    G = np.zeros((N, N))
-    h = np.zeros(N)
-    if force_mode:
-        for k in range(N):
-            for m in range(N):
-                acc = 0.0
-                for r in range(N):
-                    acc += M_F[r, k] * M_F[r, m]
-                G[k, m] = 2.0 * w_force * acc
+    G = np.empty((N, N))
+    h = np.empty(N)
+    for k in range(N):
+        for m in range(N):
             acc = 0.0
             for r in range(N):
-                acc += M_F[r, k] * f_err[r]
-            h[k] = w_force * acc
-    else:
-        for k in range(N):
-            for m in range(N):
-                acc = 0.0
-                for r in range(N):
-                    acc += Dh[r, k] * Dh[r, m]
-                G[k, m] = 2.0 * w_normal_velocity * acc
-            acc = 0.0
-            for r in range(N):
-                acc += Dh[r, k] * v_normal
-            h[k] = -w_normal_velocity * acc
+                acc += M_n[r, k] * M_n[r, m]
+            G[k, m] = 2.0 * w_n * acc
+        acc = 0.0
+        for r in range(N):
+            acc += M_n[r, k] * e_n[r]
+        h[k] = w_n * acc
     for k in range(N):
         for m in range(N):
             gkm = G[k, m]

@@ -192,7 +192,6 @@ class HybridForceOrientationMpc:
         self._nx = nx
         self._n_rows = 5 * N  # task rows: angular rate (3N), normal speed (N), force limit (N)
         self._eye_N = np.eye(N)
-        self._zero_N = np.zeros(N)
         self._zero3 = np.zeros(3)
         self._R_WS = X_WS.rotation().matrix()
         self._X_SW = X_WS.inverse()
@@ -557,19 +556,17 @@ class HybridForceOrientationMpc:
                               -0.8 * k_row * vn_out * self.t)
 
         # ---------------------------------------------------------- the QP (kernels)
-        force_mode = mode == "force"
-        if force_mode:
-            M_F = k_hat * self._eye_N + b_hat * self._Dh
-            f_err = f_spring + f_dist - (fz_used + (f_spring - fz_used) * self._c_force)
-            v_normal = 0.0
+        if mode == "force":
+            M_n = k_hat * self._eye_N + b_hat * self._Dh
+            e_n = f_spring + f_dist - (fz_used + (f_spring - fz_used) * self._c_force)
+            w_n = c.w_force
         else:
-            M_F, f_err, v_normal = self._eye_N, self._zero_N, float(normal_velocity)
+            M_n, e_n, w_n = self._Dh, np.full(N, -float(normal_velocity)), c.w_normal_velocity
         assemble_qp(
             self._Q, self._b, self._A_task, self._H_const, self._A_smooth_first, self._Dh,
             Jw, Tt, a, e_c, e_t, self._c_orient, self._c_tang,
             np.minimum(np.maximum(v, -self.v_limit), self.v_limit), self.q_nominal - base,
-            force_mode, M_F, f_err, v_normal, k_row, b_hat,
-            c.w_orientation, c.w_tangential, c.w_force, c.w_normal_velocity, c.w_smooth,
+            M_n, e_n, w_n, k_row, b_hat, c.w_orientation, c.w_tangential, c.w_smooth,
             c.w_posture, c.slack_l1, c.slack_l2,
         )  # fmt: skip
         qp_bounds(self._lb, self._ub, self.q_lower, self.q_upper, base, vn_in, vn_out, room)
