@@ -423,3 +423,30 @@ def test_any_valid_input_gives_a_finite_command_within_limits(q_frac, v, fz, qua
     assert np.all(np.abs(q_cmd - q) <= mpc.v_limit * mpc.period + 1e-9)
     if diag.status == "ok":
         assert np.all(np.isfinite(diag.fz_predicted)) and diag.force_slack >= 0.0
+
+
+def test_inertial_swings_of_the_reading_do_not_hold_a_retreat(arm, q_pressed):
+    """A real rise (15 -> 19 N in 20 ms) starts a retreat; then the reading swings between
+    -13 and +5 N (the probe's inertia on the sensor while it backs out: volunteer 7's scan).
+    Those swings are not rises toward the cap: the retreat ends within the rise's hold, and
+    the plan goes back to pressing (the scan went 0.68 m away from the patient before)."""
+    mpc = _make(arm, MpcConfig(feedforward_torque=True))
+    sim = KinematicContactSim(arm, q_pressed, stiffness=800.0, damping=10.0)
+    q, v, w = sim.q, sim.v, sim.measure()
+    for _ in range(100):  # settle at 15 N
+        q_cmd, _, d = mpc.step(q, v, w, IDENTITY, 15.0)
+        q, v, w = sim.step(q_cmd)
+    retreat = []
+    swings = [18.5, 21.5, 14.2] + [-13.2, -9.9, -7.7, -6.0, -5.0, -9.0, -8.2, -7.9, -6.7, -5.8,
+                             -5.1, -4.6, -4.1, -3.8, -3.5, 4.9, 2.5, -5.3, -12.9, -10.0, -8.0,
+                             -6.4, -4.9, -4.0, 5.2, -5.7, -9.8, -8.0, -5.9, -4.6, -3.8, 2.8,
+                             -12.7] * 2
+    for fz in swings:  # the reading is replaced by the swings; the arm follows the commands
+        w = w.copy()
+        w[2] = fz
+        q_cmd, _, d = mpc.step(q, v, w, IDENTITY, 15.0)
+        retreat.append(d.normal_velocity)
+        q, v, w = sim.step(q_cmd)
+    retreat = np.array(retreat)
+    assert retreat[:3].min() < -0.1  # the real rise is followed out
+    assert (retreat[-40:] > -0.05).all()  # and the swings do not keep it going

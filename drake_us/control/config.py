@@ -108,6 +108,12 @@ class MpcConfig:
     #: cough (0.15 m/s) on the cohort's flanks gives 250–700 N/s; breathing under 30 N/s.
     safety_rate_threshold: typing.Optional[float] = 200.0  # noqa: UP045 - pydrake's loader
     safety_rate_hold_s: float = 0.1
+    #: A force rise is counted only while the reading is at least this (N): below it the
+    #: force-cap room alone bounds the plan. The reading of a probe that backs out fast swings
+    #: by ±10 N from its own inertia (below ~6 N here); counted as rises, those swings held the
+    #: retreat mode and the probe backed away from the patient for good (a 60 s scan of
+    #: volunteer 7: 0.68 m away, no fault, docs/reliability.md).
+    safety_rate_min_force: float = 10.0
     #: The force bound's stiffness is ``stiffness_safety_factor · max(k̂, this)`` (N/m): the
     #: estimate alone can sit far below the tissue's (breathing moves the force without the
     #: probe moving), and a low k̂ lets the plan push in; 3000 N/m is the stiff end of the
@@ -199,8 +205,8 @@ class MpcConfig:
         if not 0 <= self.disturbance_gain <= 1 or self.max_disturbance_rate < 0:
             bad.append("disturbance_gain/max_disturbance_rate")
         if (self.safety_rate_threshold is not None and not self.safety_rate_threshold >= 0) \
-                or not self.safety_rate_hold_s >= 0:
-            bad.append("safety_rate_threshold/safety_rate_hold_s")
+                or not self.safety_rate_hold_s >= 0 or not self.safety_rate_min_force >= 0:
+            bad.append("safety_rate_threshold/safety_rate_hold_s/safety_rate_min_force")
         if self.osqp_max_iter < 1 or self.osqp_check_termination < 1:
             bad.append("osqp_max_iter")
         if self.qp_solver not in ("daqp", "osqp"):

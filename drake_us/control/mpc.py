@@ -496,7 +496,12 @@ class HybridForceOrientationMpc:
         hist = np.full(_RISE_WINDOW, fz) if self._fz_hist is None else self._fz_hist
         self._fz_hist = hist = np.concatenate([hist[1:], [fz]])
         rise = float(_RISE_WEIGHTS @ hist) / self.period - k_in * max(d_dot, 0.0)
-        if c.safety_rate_threshold is None or rise < c.safety_rate_threshold:
+        if c.safety_rate_threshold is None or rise < c.safety_rate_threshold \
+                or fz < c.safety_rate_min_force:
+            # A rise counts only where the force it would carry to the cap is already high: the
+            # probe's own inertia swings the reading by ±10 N while it backs out fast, and
+            # counting those swings kept a retreat going away from the patient (volunteer 7,
+            # docs/reliability.md).
             rise = 0.0
         decay = self._rise_decay
         self._rise_rate = max(rise, decay * self._rise_rate)
