@@ -9,7 +9,6 @@ from pydrake.math import RollPitchYaw, RotationMatrix
 
 from drake_us.control import kernels as K
 from drake_us.control.config import MpcConfig, TargetFilterConfig
-from drake_us.control.targets import slerp_toward
 from drake_us.geometry import quat_canonical, quat_from_axis_angle, quat_normalize
 
 
@@ -106,6 +105,19 @@ def test_estimator_update_equals_the_information_form():
     assert abs(theta[0] - 2000.0) < 400.0  # and it estimates the stiffness
 
 
+def _slerp_reference(q0, q1, fraction, max_angle):
+    """Slerp on the short arc with a capped step, in plain numpy (the kernel's reference)."""
+    d = float(q0 @ q1)
+    if d < 0.0:
+        q1, d = -q1, -d
+    half = float(np.arccos(min(d, 1.0)))
+    if half < 1e-9:
+        return quat_canonical(quat_normalize(q1))
+    step = min(fraction * half, 0.5 * max_angle)
+    out = (np.sin(half - step) * q0 + np.sin(step) * q1) / np.sin(half)
+    return quat_canonical(quat_normalize(out))
+
+
 def test_target_filter_kernel_equals_the_numpy_slerp():
     rng = np.random.default_rng(4)
     cfg = TargetFilterConfig()
@@ -119,7 +131,7 @@ def test_target_filter_kernel_equals_the_numpy_slerp():
         fz = rng.uniform(0, 25)
         got = K.target_filter_step(x, q1, fz, a_q, cfg.max_orientation_rate * dt, a_f,
                                    cfg.max_force_rate * dt)
-        q_ref = slerp_toward(q0, quat_canonical(quat_normalize(q1)), a_q,
+        q_ref = _slerp_reference(q0, quat_canonical(quat_normalize(q1)), a_q,
                              cfg.max_orientation_rate * dt)
         f_ref = x[4] + np.clip(a_f * (fz - x[4]), -cfg.max_force_rate * dt,
                                cfg.max_force_rate * dt)

@@ -239,7 +239,7 @@ def unit_canonical(q: np.ndarray) -> np.ndarray:
 @njit(**_JIT)
 def slerp_toward(q0: np.ndarray, q1: np.ndarray, fraction: float,
                  max_angle: float) -> np.ndarray:
-    """``drake_us.control.targets.slerp_toward`` compiled: unit quaternion ``fraction`` of the way
+    """Unit quaternion ``fraction`` of the way
     from unit ``q0`` to unit ``q1`` on the shorter arc, the step's angle capped at ``max_angle``
     (rad); canonical sign."""
     d = q0[0] * q1[0] + q0[1] * q1[1] + q0[2] * q1[2] + q0[3] * q1[3]

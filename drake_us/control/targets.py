@@ -40,20 +40,13 @@ def filter_state(q_SP: ArrayLike, fz: float) -> FloatArray:
     return np.concatenate([_canonical(q), [float(fz)]])
 
 
-def slerp_toward(q0: FloatArray, q1: FloatArray, fraction: float, max_angle: float) -> FloatArray:
+def slerp_toward(q0: ArrayLike, q1: ArrayLike, fraction: float, max_angle: float) -> FloatArray:
     """Unit quaternion ``fraction`` of the way from ``q0`` to ``q1`` along the shorter arc, the
-    rotation angle of the step capped at ``max_angle`` (rad). Both inputs unit, (w, x, y, z)."""
-    d = float(np.dot(q0, q1))
-    if d < 0.0:  # q1 and -q1 are one rotation: take the short way
-        q1, d = -q1, -d
-    d = min(d, 1.0)
-    half = float(np.arccos(d))  # half of the rotation angle between them
-    if half < 1e-9:
-        return _canonical(q1.copy())
-    step_half = min(fraction * half, 0.5 * max_angle)
-    s = np.sin(half)
-    out = (np.sin(half - step_half) * q0 + np.sin(step_half) * q1) / s
-    return _canonical(out)
+    rotation angle of the step capped at ``max_angle`` (rad). Both inputs unit, (w, x, y, z);
+    the result canonical (``kernels.slerp_toward``, which the filter step uses)."""
+    return kernels.slerp_toward(np.asarray(q0, dtype=np.float64).reshape(4),
+                                np.asarray(q1, dtype=np.float64).reshape(4), float(fraction),
+                                float(max_angle))
 
 
 def target_filter_step(
@@ -71,8 +64,8 @@ def target_filter_step(
     if not (np.isfinite(qt).all() and math.isfinite(fz_t) and float(qt @ qt) > 1e-18):
         return x.copy()
     c = config
-    # kernels.target_filter_step: the same arithmetic as slerp_toward and the force step here,
-    # compiled (the controller calls this every 10 ms tick)
+    # compiled: slerp_toward and the rate-limited force step (the controller calls this every
+    # 10 ms tick)
     return kernels.target_filter_step(
         x, qt, fz_t, 1.0 - math.exp(-dt / c.orientation_time_constant),
         c.max_orientation_rate * dt, 1.0 - math.exp(-dt / c.force_time_constant),

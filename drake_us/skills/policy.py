@@ -27,6 +27,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -89,14 +90,8 @@ def chi2_quantile(p: float, k: int) -> float:
     if not (0.0 < p < 1.0 and k >= 1):
         raise PolicyError(f"chi2_quantile: need 0 < p < 1 and k >= 1, got p={p!r}, k={k!r}")
     a = 0.5 * k
-    # Wilson–Hilferty: x ≈ k (1 − 2/(9k) + z sqrt(2/(9k)))³, z the normal quantile (bisection)
-    lo_z, hi_z = -40.0, 40.0
-    for _ in range(200):
-        z = 0.5 * (lo_z + hi_z)
-        if 0.5 * (1.0 + math.erf(z / math.sqrt(2.0))) < p:
-            lo_z = z
-        else:
-            hi_z = z
+    # Wilson–Hilferty: x ≈ k (1 − 2/(9k) + z sqrt(2/(9k)))³, z the normal quantile
+    z = NormalDist().inv_cdf(p)
     x = max(k * (1.0 - 2.0 / (9 * k) + z * math.sqrt(2.0 / (9 * k))) ** 3, 1e-12)
     lo, hi = 0.0, max(2.0 * x, 1.0)
     while _gamma_p(a, 0.5 * hi) < p:
