@@ -64,3 +64,40 @@ def test_phases_follow_the_view(habits):
     for k in range(LOST_FRAMES + 1):
         s = strategy_step(s, none, 100 + k, True, h, 0.1, rng)
     assert s.phase == Phase.SEARCH and s.fan_centre == s.fan and s.lost == 0
+
+
+def test_fan_centring_settles_on_the_largest_plane(habits):
+    """With ``fan_centre_T`` the centring phase fans ±span about where the search stopped and
+    settles on the (measured) fan of the largest kidney view, then sweeps about it."""
+    h = replace(habits, fan_centre_T=50, fan_centre_span=np.radians(12.0), short_axis=False)
+    rng = np.random.default_rng(3)
+    fan0, peak = np.radians(-8.0), np.radians(1.5)  # the search stopped 9.5° off the centre
+    s = replace(initial_state(h), phase=Phase.CENTRE, t_phase=0, fan=fan0, fan_centre=fan0,
+                f_cmd=h.f_base)
+    lag = np.radians(2.0)  # the robot's fan trails the command
+    fans = []
+    for t in range(h.fan_centre_T):
+        measured = s.fan - lag * np.sign(np.cos(np.pi * t / h.fan_centre_T))
+        area = 0.12 * np.exp(-((measured - peak) / np.radians(6.0)) ** 2)  # kidney off-centre
+        s = strategy_step(s, (area, 0.5, 0.5), 100 + t, True, h, 0.1, rng, rendered_fan=measured)
+        fans.append(s.fan)
+        assert s.phase == Phase.CENTRE and s.lost == 0  # fanning past the edge is not losing it
+    assert max(fans) == pytest.approx(fan0 + h.fan_centre_span, abs=np.radians(0.5))
+    assert min(fans) == pytest.approx(fan0 - h.fan_centre_span, abs=np.radians(0.5))
+    assert s.best_fan == pytest.approx(peak, abs=np.radians(1.0))  # the measured fan's peak
+    assert s.fan == pytest.approx(s.best_fan, abs=np.radians(0.5))
+    for t in range(h.centre_T + 1):  # it holds that plane for the centring time, then sweeps it
+        s = strategy_step(s, (0.12, 0.5, 0.5), 200 + t, True, h, 0.1, rng)
+    assert s.phase == Phase.SWEEP and s.fan_centre == pytest.approx(s.best_fan, abs=np.radians(0.5))
+
+
+def test_without_fan_centring_the_centring_phase_keeps_its_fan(habits):
+    """``fan_centre_T = 0`` (the data set's sonographer): CENTRE holds the search's fan."""
+    assert habits.fan_centre_T == 0
+    assert sample_habits(SonographerConfig(fan_centre_s=5.0), np.random.default_rng(0), 21.0,
+                         40.0) == replace(habits, fan_centre_T=50)
+    s = replace(initial_state(habits), phase=Phase.CENTRE, fan=0.1, f_cmd=habits.f_base)
+    rng = np.random.default_rng(4)
+    for t in range(habits.centre_T + 1):
+        s = strategy_step(s, (0.1, 0.5, 0.5), t, True, habits, 0.1, rng)
+    assert s.phase == Phase.SWEEP and s.fan_centre == 0.1

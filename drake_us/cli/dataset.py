@@ -40,6 +40,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                           "the paper's protocol; default) or random (a placement drawn like the "
                           "examination benchmark's: yaw +-60 deg, tilt/rock +-12 deg, contact "
                           "point within 20 mm)")
+    gen.add_argument("--fan-centre-s", type=float, default=0.0,
+                     help="s of the sonographer's fan-centring scan before it sweeps (fan +-12 "
+                          "deg through the kidney, settle on its largest plane; the closed-loop "
+                          "expert's is 5); default 0: none, the benchmark's sonographer")
     gen.add_argument("--workers", type=int, default=None, help="processes (default: 2)")
     gen.add_argument("--force", action="store_true",
                      help="regenerate even if cached, replacing an existing data set at --out "
@@ -171,7 +175,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
     try:
         cfg = GenerationConfig(seed=args.seed, volunteers=parse_ids(args.volunteers),
                                demos=args.demos, duration_s=args.duration,
-                               start_placements=args.placements)
+                               start_placements=args.placements,
+                               fan_centre_s=args.fan_centre_s)
     except ValueError as e:
         raise CliError(str(e)) from None
     if args.workers is not None and args.workers < 1:

@@ -10,9 +10,10 @@ the atomic ``DatasetWriter`` as they arrive, in a fixed order.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +47,9 @@ class GenerationConfig:
             examination benchmark's, ``drake_us.demos.placements.sample_placement_values``:
             yaw ±60°, tilt and rock ±12°, contact point within 20 mm; one per demonstration,
             from ``demo_placement``), so the data hold the search from there.
+        fan_centre_s: the sonographer's fan-centring scan (``SonographerConfig.fan_centre_s``,
+            s): 0 (default) none, the paper-protocol benchmark's sonographer; 5 the closed-loop
+            expert's (``drake_us.systems.expert.EXPERT_FAN_CENTRE_S``).
     """
 
     seed: int = 0
@@ -54,8 +58,11 @@ class GenerationConfig:
     duration_s: float | None = None
     align_s: tuple[float, float] | None = None
     start_placements: str = "nominal"
+    fan_centre_s: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.fan_centre_s) and 0.0 <= self.fan_centre_s <= 30.0):
+            raise ValueError(f"GenerationConfig.fan_centre_s {self.fan_centre_s} outside 0..30 s")
         if self.start_placements not in START_PLACEMENTS:
             raise ValueError(f"GenerationConfig.start_placements {self.start_placements!r}: "
                              f"choose from {', '.join(START_PLACEMENTS)}")
@@ -72,6 +79,8 @@ class GenerationConfig:
         d = asdict(self)
         if d["start_placements"] == "nominal":  # the default keeps the stored key set
             del d["start_placements"]
+        if d["fan_centre_s"] == 0.0:
+            del d["fan_centre_s"]
         return json.dumps({"generator_version": GENERATOR_VERSION, "code": code_fingerprint(),
                            **d}, sort_keys=True)
 
@@ -113,9 +122,9 @@ def simulate_volunteer(volunteer_id: int, config: GenerationConfig) -> list[Demo
 
     patient = make_patient(volunteer_id)
     sim = UltrasoundSimulator(patient)
-    sono_cfg = SonographerConfig()
+    sono_cfg = SonographerConfig(fan_centre_s=float(config.fan_centre_s))
     if config.align_s is not None:
-        sono_cfg = SonographerConfig(align_s=tuple(config.align_s))
+        sono_cfg = replace(sono_cfg, align_s=tuple(config.align_s))
     sono = SyntheticSonographer(sim, KIDNEY_LABELS, volunteer(volunteer_id).bmi, sono_cfg)
     demos = []
     for d in range(1, config.demos + 1):

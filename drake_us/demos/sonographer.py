@@ -76,6 +76,10 @@ class SonographerConfig:
     face_radius_m: float = 0.05
     face_half_angle_deg: float = 37.5
     kidney_visible_fraction: float = 0.02
+    #: s of the fan-centring scan that opens the centring phase (``Habits.fan_centre_T``): fan
+    #: ±12° through the kidney and settle on its largest (central) plane. 0: none, the data
+    #: set's historical sonographer; the closed-loop expert's default is ``EXPERT_FAN_CENTRE_S``.
+    fan_centre_s: float = 0.0
     ft: FTSensorModel = field(default_factory=FTSensorModel)
     imu: ImuModel = field(default_factory=ImuModel)
 

@@ -113,6 +113,8 @@ class Habits:
     short_T: int             # frames of the short-axis excursion
     total_T: int             # frames of the whole demonstration (times the short-axis turn)
     visible_fraction: float = KIDNEY_VISIBLE_FRACTION  # kidney "visible" from this area on
+    fan_centre_T: int = 0    # frames of the fan-centring scan that opens CENTRE (0: none)
+    fan_centre_span: float = float(np.radians(12.0))  # rad, how far that scan fans each way
 
 
 def sample_habits(cfg, rng: np.random.Generator, bmi: float, duration_s: float) -> Habits:
@@ -141,12 +143,14 @@ def sample_habits(cfg, rng: np.random.Generator, bmi: float, duration_s: float) 
     centre_T = int(rng.uniform(3, 5) * cfg.rate_hz)
     short_axis = rng.random() < cfg.short_axis_probability
     short_T = int(rng.uniform(8, 14) * cfg.rate_hz)
+    fan_centre_T = int(round(getattr(cfg, "fan_centre_s", 0.0) * cfg.rate_hz))
     return Habits(align_T=align_T, f_align=f_align, f_max=f_max, f_base=f_base,
                   depth_goal=depth_goal, tremor=tremor, f_tremor=f_tremor, sweep_amp=sweep_amp,
                   sweep_period=sweep_period, yaw_span=yaw_span, yaw_rate=yaw_rate,
                   yaw_dir=yaw_dir, rock_gain=rock_gain, search_rate=search_rate,
                   long_axis_T=long_axis_T, centre_T=centre_T, short_axis=bool(short_axis),
-                  short_T=short_T, total_T=T, visible_fraction=cfg.kidney_visible_fraction)
+                  short_T=short_T, total_T=T, visible_fraction=cfg.kidney_visible_fraction,
+                  fan_centre_T=fan_centre_T)
 
 
 @dataclass(frozen=True)
@@ -173,6 +177,8 @@ class StrategyState:
     lost: int = 0              # frames without the kidney
     yaw_base: float = 0.0      # the long-axis yaw the sweep returns to
     short_done: bool = False
+    fan_start: float = 0.0     # fan where the fan-centring scan began
+    best_fan: float = 0.0      # fan of the largest kidney view of that scan
 
     def to_vector(self) -> np.ndarray:
         return np.array([float(getattr(self, f.name)) for f in fields(self)])
@@ -210,7 +216,8 @@ def initial_state(habits: Habits, yaw: float = 0.0, search_dir: float = 1.0,
 
 def strategy_step(s: StrategyState, view: tuple[float, float, float], t: int,
                   align_done: bool, h: Habits, dt: float,
-                  rng: np.random.Generator, rendered_yaw: float | None = None) -> StrategyState:
+                  rng: np.random.Generator, rendered_yaw: float | None = None,
+                  rendered_fan: float | None = None) -> StrategyState:
     """One frame of the strategy: the state after acting on ``view`` (of the previous frame).
 
     Args:
@@ -225,6 +232,7 @@ def strategy_step(s: StrategyState, view: tuple[float, float, float], t: int,
         search remembers with the largest view; None: the commanded ``s.yaw`` (the data set's
         hand executes its command at once; a robot behind a rate-limited controller lags it,
         and the closed-loop expert passes the measured yaw).
+      rendered_fan: likewise the fan (rad) of that frame, which the fan-centring scan remembers.
 
     Pure apart from the draws from ``rng``; ``t_phase`` counts this frame.
     """
@@ -235,7 +243,9 @@ def strategy_step(s: StrategyState, view: tuple[float, float, float], t: int,
     yaw_start, best_yaw, best_area = s.yaw_start, s.best_yaw, s.best_area
     fan_centre, sweep_t, lost = s.fan_centre, s.sweep_t, s.lost
     yaw_base, short_done = s.yaw_base, s.short_done
+    fan_start, best_fan = s.fan_start, s.best_fan
     T = h.total_T
+    fan_scan = phase == Phase.CENTRE and t_phase < h.fan_centre_T
 
     if align_done and phase == Phase.ALIGN:
         phase, t_phase = Phase.SEARCH, 0
@@ -272,9 +282,26 @@ def strategy_step(s: StrategyState, view: tuple[float, float, float], t: int,
             rock = float(np.clip(rock - h.rock_gain * (cx - 0.5) * np.radians(20.0),
                                  -np.radians(20), np.radians(20)))
             f_cmd = float(np.clip(f_cmd + 2.5 * (cy - h.depth_goal), 0.7 * h.f_base, h.f_max))
-        else:
+        elif not fan_scan:  # fanning past the kidney's edge on purpose is not losing it
             lost += 1
-        if phase == Phase.CENTRE and t_phase >= h.centre_T:
+        if fan_scan:
+            # Fan through the kidney and settle on the plane where it looked largest: the
+            # central plane, through the renal sinus (the search stopped at the plane where the
+            # kidney first appeared, near its edge). Same rhythm as the long-axis search.
+            seen_fan = fan if rendered_fan is None else float(rendered_fan)
+            if t_phase == 0:
+                fan_start, best_fan, best_area = fan, seen_fan, area
+            elif area > best_area:
+                best_area, best_fan = area, seen_fan
+            k = t_phase / max(h.fan_centre_T, 1)
+            if k < 0.25:
+                target = fan_start + h.fan_centre_span * (k / 0.25)
+            elif k < 0.75:
+                target = fan_start + h.fan_centre_span * (1 - 2 * (k - 0.25) / 0.5)
+            else:
+                target = best_fan
+            fan += float(np.clip(target - fan, -h.yaw_rate * dt, h.yaw_rate * dt))
+        if phase == Phase.CENTRE and t_phase >= h.fan_centre_T + h.centre_T:
             phase, t_phase, fan_centre, sweep_t = Phase.SWEEP, 0, fan, 0.0
         elif phase == Phase.SWEEP:
             sweep_t += dt
@@ -299,4 +326,5 @@ def strategy_step(s: StrategyState, view: tuple[float, float, float], t: int,
     return replace(s, phase=phase, t_phase=t_phase + 1, yaw=yaw, fan=fan, rock=rock,
                    f_cmd=f_cmd, search_t=search_t, search_dir=search_dir, yaw_start=yaw_start,
                    best_yaw=best_yaw, best_area=best_area, fan_centre=fan_centre,
-                   sweep_t=sweep_t, lost=lost, yaw_base=yaw_base, short_done=short_done)
+                   sweep_t=sweep_t, lost=lost, yaw_base=yaw_base, short_done=short_done,
+                   fan_start=fan_start, best_fan=best_fan)

@@ -74,13 +74,18 @@ _W = slice(STATE_SIZE + 4, STATE_SIZE + 4 + W_DIM)
 _SIZE = STATE_SIZE + 4 + W_DIM
 
 
+#: s of the expert's fan-centring scan (``SonographerConfig.fan_centre_s``): the closed-loop
+#: expert fans through the kidney to its central plane before it sweeps (docs/examination.md).
+EXPERT_FAN_CENTRE_S = 5.0
+
+
 def expert_habits(bmi: float, seed: int = 0, scan_duration_s: float = 60.0,
                   config: SonographerConfig | None = None, **overrides) -> Habits:
     """Habits of the expert: drawn as a demonstration's (``sample_habits``) from ``seed``, with
     ``total_T`` the scan's planned frames and any field replaced by ``overrides`` (e.g.
     ``short_axis=True``). Frame counts are at ``config.rate_hz`` (10 Hz): run the expert at that
     image rate."""
-    cfg = config or SonographerConfig()
+    cfg = config or SonographerConfig(fan_centre_s=EXPERT_FAN_CENTRE_S)
     if not (np.isfinite(scan_duration_s) and scan_duration_s > 0):
         raise ValueError(f"expert_habits: scan_duration_s must be > 0, got {scan_duration_s}")
     h = sample_habits(cfg, np.random.default_rng(int(seed)), float(bmi), float(scan_duration_s))
@@ -177,17 +182,18 @@ class ExpertSonographerSystem(LeafSystem):
             align_done = int(round(float(self._phase_in.Eval(context)[0]))) == CONTROLLER_SCAN
         else:
             align_done = x[_COUNT] >= h.align_T
-        rendered_yaw = None
+        rendered_yaw = rendered_fan = None
         if q_meas is not None:
             yaw_m, fan_m, rock_m = orientation_angles(q_meas)
-            rendered_yaw = yaw_m
+            rendered_yaw, rendered_fan = yaw_m, fan_m
             if s.phase == Phase.ALIGN and align_done:
                 # Examine from where the probe is: its angles, the search around its tilt.
                 s = replace(s, yaw=yaw_m, fan=fan_m, rock=rock_m, fan_centre=fan_m)
         exam_t = int(x[_EXAM_T])
         if s.phase != Phase.ALIGN or align_done:
             rng = np.random.default_rng([self.seed, int(x[_COUNT])])
-            s = strategy_step(s, view, exam_t, align_done, h, self.period_s, rng, rendered_yaw)
+            s = strategy_step(s, view, exam_t, align_done, h, self.period_s, rng, rendered_yaw,
+                              rendered_fan)
             exam_t += 1
         x[:STATE_SIZE] = s.to_vector()
         x[_EXAM_T] = exam_t
