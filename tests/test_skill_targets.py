@@ -137,6 +137,38 @@ def test_policy_system_composes_the_relative_target_with_the_measured_pose():
         SkillPolicySystem(_FixedPolicy(w), target="sideways")
 
 
+class _StatePolicy(_FixedPolicy):
+    """A state-conditioned stand-in: its rotation is the measured force (N) in degrees about z."""
+
+    condition_on_state = True
+
+    def predict(self, V, W_prev=None):
+        assert W_prev is not None and W_prev.shape == (1, 10)
+        w = self.w.copy()
+        w[0, :4] = quat_from_axis_angle([0, 0, 1], np.radians(W_prev[0, 6]))
+        return SkillPrediction(w=w, stable=np.array([True]), log_likelihood=np.zeros(1),
+                               component=np.zeros(1, np.int64), mahalanobis=np.zeros(1),
+                               covariance=np.zeros((1, 10, 10)), w_gmr=w)
+
+
+def test_policy_system_with_a_state_conditioned_relative_policy_reads_both_inputs():
+    w = np.concatenate([[1.0, 0, 0, 0], [0.0, 0.0, 8.0, 0.0, 0.0, 0.0]])
+    sys_ = SkillPolicySystem(_StatePolicy(w), target="relative")
+    assert sys_.HasInputPort("probe_pose_S") and sys_.HasInputPort("w_measured")
+    sim = Simulator(sys_)
+    ctx = sim.get_mutable_context()
+    sys_.GetInputPort("feature").FixValue(ctx, np.zeros(3))
+    sys_.GetInputPort("image_stamp_s").FixValue(ctx, [0.0])
+    q_meas = orientation(np.radians(-20.0), 0.0, np.radians(4.0))
+    sys_.GetInputPort("probe_pose_S").FixValue(ctx, np.r_[q_meas, 0.0, 0.0, 0.0])
+    sys_.GetInputPort("w_measured").FixValue(ctx, np.r_[q_meas, 0.0, 0.0, 12.0, 0, 0, 0])
+    sim.AdvanceTo(0.05)
+    q_cmd = sys_.GetOutputPort("q_SP_target").Eval(ctx)
+    assert quat_geodesic_deg(q_cmd, q_meas) == pytest.approx(12.0, abs=1e-6)  # 12 N -> 12°
+    assert quat_geodesic_deg(q_cmd, quat_multiply(
+        q_meas, quat_from_axis_angle([0, 0, 1], np.radians(12.0)))) < 1e-6
+
+
 @pytest.fixture(scope="module")
 def tiny_encoder():
     images, W, ep = make_demo_data(120, seed=5, episodes=3)
@@ -167,10 +199,18 @@ def test_training_a_relative_model_with_a_reused_encoder(tiny_encoder, tmp_path)
     assert cfg["target"] == {"kind": "relative", "horizon_s": 0.5}
     back = SkillModel.load(tmp_path / "m")
     assert (back.target, back.horizon_s) == ("relative", 0.5)
-    with pytest.raises(Exception, match="exclusive"):
-        fit_skill_model(images, W, ep, encoder=enc, target="relative", horizon_s=0.5,
-                        policy_kwargs={"condition_on_state": True}, train_mc=False,
-                        bic_ks=(), progress=False)
+    # state-conditioned and relative: nodes (v_t, w_t, w_rel(t)), w_t the frame's own w
+    cond = fit_skill_model(images, W, ep, encoder=enc, target="relative", horizon_s=0.5,
+                           policy_kwargs={"n_components": 2, "n_init": 1,
+                                          "condition_on_state": True},
+                           train_mc=False, bic_ks=(), progress=False)
+    assert cond.policy.condition_on_state and cond.target == "relative"
+    ref = GmmSkillPolicy(n_components=2, n_init=1, condition_on_state=True).fit(
+        feats(images)[rows], W[rows], W_rel)
+    np.testing.assert_allclose(cond.policy.predict(feats(images[:4]), W[:4]).w,
+                               ref.predict(feats(images[:4]), W[:4]).w, atol=1e-8)
+    back = SkillModel.load(cond.save(tmp_path / "c"))
+    assert back.policy.condition_on_state and back.target == "relative"
 
 
 def test_model_directory_without_a_target_is_absolute_and_a_bad_one_is_refused(tiny_encoder,

@@ -157,8 +157,6 @@ def run(args: argparse.Namespace) -> int:
         check_target(args.target, horizon)
     except TargetError as e:
         raise CliError(f"--horizon: {e}") from None
-    if args.target == "relative" and args.condition_on_state:
-        raise CliError("--target relative and --condition-on-state are exclusive")
     encoder = None
     if args.encoder_from is not None:
         mae_flags = [f for f, v in (("--epochs", args.epochs), ("--batch-size", args.batch_size),

@@ -117,8 +117,6 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
         target, horizon_s = check_target(target, horizon_s)
     except TargetError as e:
         raise TrainingError(str(e)) from None
-    if target == "relative" and policy_kwargs.get("condition_on_state"):
-        raise TrainingError("target 'relative' and condition_on_state are exclusive")
     report: dict[str, Any] = {"n_frames": int(n), "target": target, "horizon_s": horizon_s}
 
     t0 = time.perf_counter()
@@ -148,11 +146,12 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
                           "std_min": float(V.std(0).min()), "std_max": float(V.std(0).max())}
     if target == "relative":
         h = horizon_frames(horizon_s, rate_hz)
+        w_now = w
         rows, w = relative_targets(w, episode, h)
         if rows.size == 0:
             raise TrainingError(f"target 'relative': no frame has t + {h} frames in its "
                                 "demonstration (demonstrations too short for the horizon)")
-        V, episode, n = V[rows], episode[rows], int(rows.size)
+        V, episode, n, w_now = V[rows], episode[rows], int(rows.size), w_now[rows]
         report["horizon_frames"] = h
         report["n_nodes_relative"] = n
         say(f"relative targets over {h} frames ({horizon_s} s): {n} nodes")
@@ -160,7 +159,10 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     policy = GmmSkillPolicy(**policy_kwargs)
     say(f"GMM: K={policy.n_components}, n_init={policy.n_init}, {n} nodes")
     if policy.condition_on_state:
-        Vt, Wt, Wn = make_transitions(V, w, episode)
+        if target == "relative":  # (v_t, w_t) -> (rotation over H, wrench at t + H)
+            Vt, Wt, Wn = V, w_now, w
+        else:
+            Vt, Wt, Wn = make_transitions(V, w, episode)
         g = evenly_spaced(Vt.shape[0], gmm_max_nodes)
         policy.fit(Vt[g], Wt[g], Wn[g])
         frac = policy.unstable_fractions(Vt, Wt)

@@ -168,9 +168,6 @@ class SkillPolicySystem(LeafSystem):
         self.step_times_s: list[float] = []
         w0 = np.array([1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0]) if initial_w is None else \
             np.asarray(initial_w, dtype=np.float64).reshape(W_DIM)
-        if self.relative and self.conditioned:
-            raise ValueError("SkillPolicySystem: a relative target and a state-conditioned "
-                             "policy are exclusive")
         w_pred0 = np.array([1.0, 0, 0, 0, *w0[4:]]) if self.relative else w0
         x0 = np.concatenate([w0, [0.0, np.nan, -1.0, np.nan, 0.0, 0.0], w_pred0])
         self._feature = self.DeclareVectorInputPort("feature", self.dim)
