@@ -73,6 +73,16 @@ def _layer_norm(x: np.ndarray, g: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out.reshape(x.shape)
 
 
+def _linear(x: np.ndarray, w: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
+    """``x @ w (+ b)`` over the last axis of ``x [..., k]`` as one 2-D product: numpy's stacked
+    ``[B, n, k] @ [k, m]`` broadcasts ``w`` with a zero stride and loops without BLAS (250×
+    slower here for a batch of 256)."""
+    y = x.reshape(-1, x.shape[-1]) @ w
+    if b is not None:
+        y += b
+    return y.reshape(*x.shape[:-1], *w.shape[1:])
+
+
 def _attention(qkv: np.ndarray, heads: int) -> np.ndarray:
     """Multi-head self-attention: ``qkv [B, n, 3d]`` (q, k, v blocks of ``heads`` × ``d/heads``)
     -> ``[B, n, d]``, softmax(q kᵀ / sqrt(d/heads)) v per head (stacked matrix products)."""
@@ -80,9 +90,10 @@ def _attention(qkv: np.ndarray, heads: int) -> np.ndarray:
     d = d3 // 3
     hd = d // heads
     x = qkv.reshape(b, n, 3, heads, hd)
-    q = x[:, :, 0].transpose(0, 2, 1, 3)  # [B, heads, n, hd]
-    k = x[:, :, 1].transpose(0, 2, 3, 1)  # [B, heads, hd, n]
-    v = x[:, :, 2].transpose(0, 2, 1, 3)
+    # contiguous per-head blocks, so each stacked product is a BLAS call
+    q = np.ascontiguousarray(x[:, :, 0].transpose(0, 2, 1, 3))  # [B, heads, n, hd]
+    k = np.ascontiguousarray(x[:, :, 1].transpose(0, 2, 3, 1))  # [B, heads, hd, n]
+    v = np.ascontiguousarray(x[:, :, 2].transpose(0, 2, 1, 3))
     s = q @ k
     s *= np.float32(hd ** -0.5)
     s -= s.max(-1, keepdims=True)
@@ -186,18 +197,19 @@ class NumpyMaeEncoder:
     def _forward(self, x: np.ndarray) -> np.ndarray:
         """Kept patches ``[..., n, 784]`` (raw 0..255 as float32) -> features ``[..., n]``."""
         w = self._w
-        h = x @ w["we"] + w["be"]
+        h = _linear(x, w["we"]) + w["be"]
         nh = self._heads
         n, d = h.shape[-2:]
         for g1, b1, wqkv, bqkv, wo, bo, g2, b2, w1, bb1, w2, bb2 in self._blocks:
-            qkv = (_layer_norm(h, g1, b1) @ wqkv + bqkv).reshape(-1, n, 3 * d)
-            h = _attention(qkv, nh).reshape(h.shape) @ wo + bo + h
-            y = _layer_norm(h, g2, b2) @ w1 + bb1
+            qkv = _linear(_layer_norm(h, g1, b1), wqkv, bqkv).reshape(-1, n, 3 * d)
+            h = _linear(_attention(qkv, nh).reshape(h.shape), wo, bo) + h
+            y = _linear(_layer_norm(h, g2, b2), w1, bb1)
             _gelu_(y)
-            h = y @ w2 + bb2 + h
+            h = _linear(y, w2, bb2) + h
         if self.config.feature == "prenorm":
             return h.sum(-1)
-        return _layer_norm(h, w["readout.g"], w["readout.b"]) @ w["readout.u"] + w["readout.c"][0]
+        return _linear(_layer_norm(h, w["readout.g"], w["readout.b"]), w["readout.u"]) \
+            + w["readout.c"][0]
 
     def features(self, images: NDArray, batch_size: int = 256) -> NDArray[np.float64]:
         """Features of ``[B, 224, 224]`` uint8 images, ``[B, n]`` float64, in chunks."""
