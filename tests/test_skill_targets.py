@@ -274,3 +274,78 @@ def test_composition_api_wires_a_relative_model_to_the_measured_pose():
     with pytest.raises(ValueError, match="relative"):
         AddMcScanController(builder, station, replace(shipped, target="relative",
                                                       horizon_s=1.0), scenario=scenario)
+
+
+def _scan_like_orientations(rng, n_align=30, n_turn=20, n_hold=30, n_sweep=60, tremor_deg=0.3):
+    """Alignment (still), a 40° turn about the beam, a hold, then a ±10° fan sweep; 10 Hz."""
+    from drake_us.demos.strategy import orientation
+
+    yaw = np.r_[np.zeros(n_align), np.linspace(0, np.radians(40), n_turn),
+                np.full(n_hold + n_sweep, np.radians(40))]
+    fan = np.r_[np.zeros(n_align + n_turn + n_hold),
+                np.radians(10) * np.sin(2 * np.pi * np.arange(n_sweep) / 80.0)]
+    jit = np.radians(tremor_deg) * rng.standard_normal((yaw.size, 3))
+    return np.array([orientation(y + j[0], f + j[1], j[2]) for y, f, j in zip(yaw, fan, jit)])
+
+
+def test_still_hold_finds_the_settled_view_not_the_alignment():
+    from drake_us.skills.targets import still_hold
+
+    q = _scan_like_orientations(np.random.default_rng(0))
+    a, b = still_hold(q, 10.0)
+    assert 50 <= a <= 56 and 76 <= b <= 82  # the 30-frame hold after the turn (±the window)
+    assert still_hold(q[:45], 10.0) is None  # only the alignment: no settled view
+    with pytest.raises(TargetError, match="finite"):
+        still_hold(np.full((20, 4), np.nan), 10.0)
+
+
+def test_goal_targets_rotate_to_the_hold_and_stop_at_its_end():
+    from drake_us.skills.targets import goal_targets, still_hold
+
+    rng = np.random.default_rng(1)
+    q1, q2 = _scan_like_orientations(rng), _scan_like_orientations(rng)[:45]  # 2nd: no hold
+    W = np.zeros((q1.shape[0] + q2.shape[0], 10))
+    W[:, :4] = np.r_[q1, q2]
+    W[:, 6] = np.r_[np.linspace(2, 12, q1.shape[0]), np.full(q2.shape[0], 5.0)]
+    ep = np.r_[np.zeros(q1.shape[0], int), np.ones(q2.shape[0], int)]
+    rows, Wg = goal_targets(W, ep, 10.0)
+    a, b = still_hold(q1, 10.0)
+    np.testing.assert_array_equal(rows, np.arange(b))  # up to the hold's end; none of episode 2
+    q_hold = q1[(a + b - 1) // 2]
+    for t in (0, 20, a, b - 1):  # composing with the frame's own orientation gives the hold's
+        assert quat_geodesic_deg(compose_target(q1[t], Wg[t, :4]), q_hold) < 1e-6
+    assert quat_geodesic_deg(Wg[0, :4], [1, 0, 0, 0]) == pytest.approx(40.0, abs=1.5)
+    assert quat_geodesic_deg(Wg[b - 1, :4], [1, 0, 0, 0]) < 1.5  # at the hold: stay
+    np.testing.assert_allclose(Wg[:, 6], np.median(W[a:b, 6]))
+    assert check_target("goal", None) == ("goal", None)
+    with pytest.raises(TargetError, match="no horizon"):
+        check_target("goal", 1.0)
+
+
+def test_training_a_goal_model_and_composing_it_in_the_loop(tiny_encoder, tmp_path):
+    from drake_us.skills.targets import goal_targets
+
+    enc, images, W, ep = tiny_encoder
+    W = W.copy()
+    rng = np.random.default_rng(2)
+    for e in np.unique(ep):  # episodes of 40 frames: align, turn, a 2 s hold, a little sweep
+        idx = np.flatnonzero(ep == e)
+        W[idx, :4] = _scan_like_orientations(rng, 5, 10, 20, idx.size - 35)
+    model = fit_skill_model(images, W, ep, encoder=enc, target="goal",
+                            policy_kwargs={"n_components": 2, "n_init": 1},
+                            train_mc=False, bic_ks=(), progress=False)
+    rows, Wg = goal_targets(W, ep, 10.0)
+    assert model.target == "goal" and model.horizon_s is None
+    assert model.metadata["training"]["n_nodes_goal"] == rows.size > 0
+    feats = model.encoder.features
+    ref = GmmSkillPolicy(n_components=2, n_init=1).fit(feats(images)[rows], Wg)
+    np.testing.assert_allclose(model.policy.predict(feats(images[:4])).w,
+                               ref.predict(feats(images[:4])).w, atol=1e-8)
+    back = SkillModel.load(model.save(tmp_path / "g"))
+    assert back.target == "goal"
+    sys_ = SkillPolicySystem(back.policy, target="goal")
+    assert sys_.relative and sys_.HasInputPort("probe_pose_S")  # composed like relative
+    with pytest.raises(Exception, match="holds still"):
+        fit_skill_model(images[:30], W[:30] * 0 + [1, 0, 0, 0, 0, 0, 5, 0, 0, 0],
+                        ep[:30], encoder=enc, target="goal", train_mc=False, bic_ks=(),
+                        progress=False)

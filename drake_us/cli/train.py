@@ -93,7 +93,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="what the policy predicts: absolute (the paper's w: orientation and "
                         "wrench now; default) or relative (the rotation over --horizon s in "
                         "the probe frame and the wrench then; composed with the measured pose "
-                        "in the loop)")
+                        "in the loop) or goal (the rotation to the demonstration's longest "
+                        "still hold and the wrench there; composed likewise)")
     g.add_argument("--horizon", type=float, default=None,
                    help="look-ahead of a relative target (s; default 1.0)")
     g.add_argument("--bic-ks", type=_int_list, default=(4, 8, 12, 16, 20, 24),
@@ -149,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
                             (args.m_sigma, "--m-sigma", 10.0)):
         if value is not None:  # None: the recipe's value
             check_range(value, flag, 0.0, hi, lo_open=True, error=CliError)
-    if args.target == "absolute" and args.horizon is not None:
+    if args.target != "relative" and args.horizon is not None:
         raise CliError("--horizon applies to --target relative only")
     horizon = (1.0 if args.horizon is None else args.horizon) \
         if args.target == "relative" else None

@@ -3,8 +3,8 @@
 A model directory holds (docs/skills.md has the full format):
 
 - ``config.json``: format name/version, MAE config, policy and MC settings, and the target kind
-  (``"target": {"kind": "absolute" | "relative", "horizon_s": null | H}``; a file without it
-  is ``absolute``, the paper's, as every model before the option);
+  (``"target": {"kind": "absolute" | "relative" | "goal", "horizon_s": null | H}``; a file
+  without it is ``absolute``, the paper's, as every model before the option);
 - ``encoder.pt``: the MAE state dict (tensors only) and the fixed inference patch indices,
   read with ``torch.load(weights_only=True)``;
 - ``encoder.npz`` (optional; written by every ``save``): the same weights arranged for the numpy
@@ -69,7 +69,8 @@ class SkillModel:
     ``predict(images)`` is image in, ``w`` out (SI units; see :class:`SkillPrediction`).
     ``target`` says what ``w`` is (``drake_us.skills.targets``): ``absolute`` (the paper: the
     ``(q_SP, wrench)`` held now) or ``relative`` (``(q_SP(t)⁻¹ ⊗ q_SP(t + H), wrench(t + H))``,
-    ``H = horizon_s``; the caller composes the orientation with the measured one).
+    ``H = horizon_s``) or ``goal`` (the rotation to the demonstration's still hold and the
+    wrench there); for the last two the caller composes the orientation with the measured one.
     """
 
     #: ``drake_us.skills.mae.MaeEncoder`` (torch) or ``NumpyMaeEncoder`` (loaded models).

@@ -24,7 +24,15 @@ from drake_us.skills.mc import McBaseline
 from drake_us.skills.model import SkillModel
 from drake_us.skills.patches import select_fixed_indices
 from drake_us.skills.policy import GmmSkillPolicy, bic_scan, canonical_w, make_transitions
-from drake_us.skills.targets import TargetError, check_target, horizon_frames, relative_targets
+from drake_us.skills.targets import (
+    COMPOSED,
+    MIN_HOLD_S,
+    TargetError,
+    check_target,
+    goal_targets,
+    horizon_frames,
+    relative_targets,
+)
 from drake_us.skills.training import MaeTrainConfig, TrainingError, distributed_context, train_mae
 
 
@@ -144,6 +152,15 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     V = encoder.features(images)
     report["features"] = {"seconds": time.perf_counter() - t1, "fixed_patches": fixed_patches,
                           "std_min": float(V.std(0).min()), "std_max": float(V.std(0).max())}
+    if target == "goal":
+        w_now = w
+        rows, w = goal_targets(w, episode, rate_hz)
+        if rows.size == 0:
+            raise TrainingError("target 'goal': no demonstration holds still for "
+                                f"{MIN_HOLD_S} s (still_hold)")
+        V, episode, n, w_now = V[rows], episode[rows], int(rows.size), w_now[rows]
+        report["n_nodes_goal"] = n
+        say(f"goal targets (to each demonstration's longest still hold): {n} nodes")
     if target == "relative":
         h = horizon_frames(horizon_s, rate_hz)
         w_now = w
@@ -159,7 +176,7 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     policy = GmmSkillPolicy(**policy_kwargs)
     say(f"GMM: K={policy.n_components}, n_init={policy.n_init}, {n} nodes")
     if policy.condition_on_state:
-        if target == "relative":  # (v_t, w_t) -> (rotation over H, wrench at t + H)
+        if target in COMPOSED:  # (v_t, w_t) -> (rotation over H / to the goal, wrench then)
             Vt, Wt, Wn = V, w_now, w
         else:
             Vt, Wt, Wn = make_transitions(V, w, episode)

@@ -43,7 +43,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from pydrake.systems.sensors import ImageGrey8U
 
 from drake_us.geometry import quat_canonical
-from drake_us.skills.targets import TARGETS, compose_target
+from drake_us.skills.targets import COMPOSED, TARGETS, compose_target
 
 IMAGE_SIZE = 224
 W_DIM = 10
@@ -160,7 +160,7 @@ class SkillPolicySystem(LeafSystem):
             raise ValueError(f"SkillPolicySystem: target {target!r}: choose from "
                              f"{', '.join(TARGETS)}")
         self.target = target
-        self.relative = target == "relative"
+        self.relative = target in COMPOSED  # composed with the measured pose
         self._policy = policy
         self.dim = int(policy.v_dim_)
         self.conditioned = bool(getattr(policy, "condition_on_state", False))
