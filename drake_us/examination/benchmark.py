@@ -41,6 +41,7 @@ from drake_us.demos.splits import task_split
 from drake_us.engine import map_tasks
 from drake_us.examination.placements import Placement, PlacementError, Reachability
 from drake_us.geometry import quat_geodesic_deg
+from drake_us.resources import ResourceError, default_model_dir, examination_model_dir
 from drake_us.scan.metrics import distribution_distance, scan_metrics
 from drake_us.scan.recording import logs_to_arrays
 from drake_us.scan.run import (
@@ -100,17 +101,23 @@ class Preset:
     description: str = ""
 
 
+#: The shipped examination skill's policy name: ``skill:examination`` runs
+#: ``drake_us.resources.examination_model_dir()`` (a named model every plan has unless
+#: ``--models examination=DIR`` replaces it); plain ``skill`` is the paper's shipped default.
+EXAMINATION_POLICY = "skill:examination"
+
 PRESETS: dict[str, Preset] = {
     "tiny": Preset("tiny", (13,), (1,), ("hold", "expert"), scan_s=1.5, align_s=0.5,
                    scenario="ci", description="CI: 2 episodes (one placement, hold and expert), "
                    "1.5 s scans on the CI station"),
-    "quick": Preset("quick", (13, 23), (0, 1), ("hold", "skill", "expert"), scan_s=20.0,
-                    align_s=2.0, scenario="ci",
+    "quick": Preset("quick", (13, 23), (0, 1), ("hold", "skill", EXAMINATION_POLICY, "expert"),
+                    scan_s=20.0, align_s=2.0, scenario="ci",
                     description="2 volunteers (13; 23 of the inter-patient test) x 2 placements "
-                    "(nominal, case 1) x 3 policies, 20 s scans on the CI station"),
+                    "(nominal, case 1) x 4 policies, 20 s scans on the CI station"),
     "full": Preset("full", tuple(range(1, 25)), tuple(range(10)),
-                   ("hold", "skill", "mc", "expert"), scan_s=60.0, align_s=4.0, scenario="sim",
-                   description="all 24 volunteers x 10 placements (nominal + 9 seeded) x 4 "
+                   ("hold", "skill", "mc", EXAMINATION_POLICY, "expert"), scan_s=60.0,
+                   align_s=4.0, scenario="sim",
+                   description="all 24 volunteers x 10 placements (nominal + 9 seeded) x 5 "
                    "policies, 60 s scans on the simulation station; intra-patient (1-22) and "
                    "inter-patient test (23, 24) reported apart"),
 }
@@ -225,6 +232,11 @@ def make_plan(preset: Preset | str, *, policies: Sequence[str] | None = None, se
     ``skill`` runs ``model_dir`` (default: the shipped model)."""
     p = get_preset(preset) if isinstance(preset, str) else preset
     models = {str(k): str(v) for k, v in (models or {}).items()}
+    if "examination" not in models:
+        try:
+            models["examination"] = str(examination_model_dir())
+        except ResourceError:  # an install without it: skill:examination is unknown
+            pass
     for name, d in models.items():
         if not name or ":" in name or "," in name or "/" in name:
             raise BenchmarkError(f"--models: bad model name {name!r} (letters, digits, -, _)")
@@ -264,7 +276,8 @@ def make_plan(preset: Preset | str, *, policies: Sequence[str] | None = None, se
                     seed=episode_seed(seed, v, c), scan_s=scan, align_s=p.align_s,
                     scenario=p.scenario, overrides=p.overrides,
                     model_dir=(models[pol.split(":", 1)[1]] if ":" in pol else
-                               None if model_dir is None else str(model_dir)),
+                               str(default_model_dir()) if model_dir is None else
+                               str(model_dir)),
                     demos_data=None if demos is None else str(demos), redraws=rp.redraws,
                     trace=trace))
     return plan

@@ -7,10 +7,13 @@ The folder is installed with the package (wheel or editable) and found through
   ``package://drake_us/urdf/<file>`` (``drake_us.arm.add_package_paths`` registers it);
 - ``urdf/``: the iiwa 14, the probe holder (probe, F/T sensor, IMU) and the bed;
 - ``scenarios/``: ``sim.yaml``, ``ci.yaml``, ``hardware.yaml``;
-- ``skills/default/``: the shipped skill model (``drake_us.skills.SkillModel.load``).
+- ``skills/default/``: the shipped skill model, the paper's image-only GMM trained with the
+  evaluation's recipe (``drake_us.skills.SkillModel.load``);
+- ``skills/examination/``: the shipped examination skill, the project's best skill on the
+  examination benchmark (docs/examination.md); ``sim.yaml``'s ``skill.model``.
 
 In the repository these are links to their sources, ``models/urdf/``, ``systems/`` and
-``models/skills/default/``.
+``models/skills/``.
 """
 
 from __future__ import annotations
@@ -68,6 +71,24 @@ def scenario_names() -> list[str]:
     return sorted(p.stem for p in scenario_dir().glob("*.yaml"))
 
 
+#: The shipped skill models by name (``shipped_model_dir``; a scenario's ``skill.model`` and
+#: ``--model`` accept these names).
+SHIPPED_MODELS = ("default", "examination")
+
+
+def shipped_model_dir(name: str) -> Path:
+    """The directory of the shipped skill model ``name`` (one of ``SHIPPED_MODELS``)."""
+    if name not in SHIPPED_MODELS:
+        raise ResourceError(f"shipped skill model {name!r}: choose from "
+                            f"{', '.join(SHIPPED_MODELS)}")
+    return _existing(resource_dir() / "skills" / name, f"shipped skill model {name!r}")
+
+
 def default_model_dir() -> Path:
-    """The shipped skill model's directory."""
-    return _existing(resource_dir() / "skills" / "default", "shipped skill model")
+    """The shipped skill model's directory (the paper's image-only GMM)."""
+    return shipped_model_dir("default")
+
+
+def examination_model_dir() -> Path:
+    """The shipped examination skill's directory (docs/examination.md)."""
+    return shipped_model_dir("examination")

@@ -41,7 +41,7 @@ from drake_us.cohort import CohortError, check_volunteer_id, volunteer
 from drake_us.control import Phase
 from drake_us.demos.dataset import DatasetError, DemoDataset
 from drake_us.demos.placements import sample_placement_values
-from drake_us.resources import default_model_dir
+from drake_us.resources import SHIPPED_MODELS
 from drake_us.scan.metrics import distribution_distance, scan_metrics
 from drake_us.scan.outputs import plot_tracking, write_metrics, write_timeseries
 from drake_us.scan.recording import FrameRecorder, add_scan_loggers, logs_to_arrays
@@ -62,6 +62,7 @@ from drake_us.systems.scan import (
     AddScanController,
     AddSkillScanController,
     load_skill_model,
+    resolve_model_dir,
     start_orientation,
     station_image_period,
     station_scan_frame,
@@ -138,8 +139,10 @@ def _check_options(o: ScanOptions) -> None:
                 error=ScanError)
     check_range(o.align_s, "--align", 0.0, 60.0, unit="s", lo_open=True, error=ScanError)
     check_range(o.realtime_rate, "--realtime-rate", 0.0, MAX_REALTIME_RATE, error=ScanError)
-    if o.model_dir is not None and not Path(o.model_dir).is_dir():
-        raise ScanError(f"--model {o.model_dir}: no such model directory")
+    if o.model_dir is not None and str(o.model_dir) not in SHIPPED_MODELS and not Path(
+            o.model_dir).is_dir():
+        raise ScanError(f"--model {o.model_dir}: no such model directory (or shipped model: "
+                        f"{', '.join(SHIPPED_MODELS)})")
     if o.policy not in POLICIES:
         raise ScanError(f"--policy {o.policy!r}: one of {', '.join(POLICIES)}")
     out = Path(o.out_dir)
@@ -456,7 +459,7 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
     attempt("timeseries", lambda: write_timeseries(
         out_dir / "timeseries.h5", control, frames,
         {"volunteer": int(options.volunteer),
-         "model": str(scenario.skill.model or default_model_dir()),
+         "model": str(resolve_model_dir(scenario.skill.model)),
          "scenario": _dump(scenario), "metrics": m}, DIAGNOSTICS))
 
     def plots():
@@ -584,8 +587,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="KEY=VALUE", help="override a scenario field (repeatable)")
     parser.add_argument("--model", default=None,
-                        help="skill model directory (default: the scenario's skill.model; "
-                             "empty there: the shipped model)")
+                        help="skill model directory, or a shipped model: examination (the "
+                             "best examination skill; sim.yaml's) or default (the paper's "
+                             "image-only GMM) (default: the scenario's skill.model)")
     parser.add_argument("--headless", action="store_true",
                         help="no live viewer; record Meshcat to OUT/meshcat.html")
     parser.add_argument("--no-meshcat", action="store_true", help="no Meshcat at all")

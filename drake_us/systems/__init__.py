@@ -40,6 +40,7 @@ from drake_us.systems.scan import (
     AddSkillScanController,
     SkillScanSystems,
     load_skill_model,
+    resolve_model_dir,
     station_scan_frame,
 )
 from drake_us.systems.skills import MaeEncoderSystem, SkillPolicySystem, SkillStateFromSensors
@@ -50,5 +51,5 @@ __all__ = [
     "ExpertSonographerSystem", "FtSensor", "MaeEncoderSystem", "RelativeFramePose",
     "ScanController", "ScanControllerConfig", "SkillConfig", "SkillPolicySystem",
     "SkillScanSystems", "SkillStateFromSensors", "UltrasoundProbe", "load_skill_model",
-    "station_scan_frame",
+    "resolve_model_dir", "station_scan_frame",
 ]

@@ -13,8 +13,9 @@ import typing
 class SkillConfig:
     """Which learned skill runs in the loop, and when its systems sample (s)."""
 
-    #: Skill model directory (``drake-us train --out``); empty: the shipped default model
-    #: (``drake_us.resources.default_model_dir()``).
+    #: Skill model directory (``drake-us train --out``), or a shipped model's name
+    #: (``drake_us.resources.SHIPPED_MODELS``: ``default``, the paper's image-only GMM;
+    #: ``examination``, the best examination skill); empty: ``default``.
     model: str = ""
     #: Image period (s) of the encoder and the policy; null: the station's image rate
     #: (``probe.image_rate_hz`` in simulation, the video capture's rate on hardware).

@@ -43,6 +43,7 @@ docs/scan.md.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from pydrake.math import RigidTransform
@@ -52,7 +53,7 @@ from pydrake.systems.primitives import Demultiplexer
 from drake_us.arm import default_arm_positions, make_arm_plant
 from drake_us.control.config import ScanControllerConfig
 from drake_us.geometry import matrix_to_quat, quat_geodesic_deg
-from drake_us.resources import default_model_dir
+from drake_us.resources import SHIPPED_MODELS, default_model_dir, shipped_model_dir
 from drake_us.skills import SkillModel
 from drake_us.systems.config import SkillConfig
 from drake_us.systems.controller import ScanController
@@ -87,10 +88,21 @@ def _port(system: System, name: str, kind: str):
         if has else None
 
 
+def resolve_model_dir(model: str) -> Path:
+    """A ``skill.model`` value as a directory: empty is the shipped ``default`` model, a name
+    of ``drake_us.resources.SHIPPED_MODELS`` that shipped model, anything else a path."""
+    if not model:
+        return default_model_dir()
+    if model in SHIPPED_MODELS:
+        return shipped_model_dir(model)
+    return Path(model)
+
+
 def load_skill_model(skill: SkillConfig, mc: bool = True) -> SkillModel:
-    """The model the ``skill:`` section names (the shipped default when ``model`` is empty).
+    """The model the ``skill:`` section names (``resolve_model_dir``: empty is the shipped
+    default, ``examination`` the shipped examination skill, else a directory).
     ``mc=False``: without its MC baseline (a torch module; the GMM policy loads without torch)."""
-    return SkillModel.load(skill.model or default_model_dir(), num_threads=skill.torch_threads,
+    return SkillModel.load(resolve_model_dir(skill.model), num_threads=skill.torch_threads,
                            mc=mc)
 
 
