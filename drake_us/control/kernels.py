@@ -323,3 +323,235 @@ def first_command(x: np.ndarray, lb: np.ndarray, ub: np.ndarray, step_max: np.nd
     out[:N] = ax
     out[N:] = au
     return dq1, out
+
+
+@njit(**_JIT)
+def tick_kinematics(J: np.ndarray, vcols: np.ndarray, R_SW: np.ndarray, R_SP: np.ndarray,
+                    q: np.ndarray, v: np.ndarray, last_q_cmd: np.ndarray, use_lead: bool,
+                    max_command_lead: float, max_axial_lead: float, max_tilt_lead: float):
+    """The tick's kinematics and the plan's base (``HybridForceOrientationMpc.step``).
+
+    ``J``: the probe face's spatial Jacobian ``[J_ω; J_v]`` in the world (6 × plant velocities),
+    ``vcols`` the arm's columns; ``R_SW`` the world in S; ``R_SP`` the probe's orientation in S.
+    Returns ``(Jw, a, Tt, base, d_dot)``: ``Jw = R_SW J_ω`` (3 × n), ``a = z_Pᵀ R_SW J_v``
+    (probe-axis speed per joint velocity, m/rad), ``Tt = [x_P y_P]ᵀ R_SW J_v`` (2 × n), the
+    base the increments are applied to (rad: ``q``, or with ``use_lead`` ``q`` plus the last
+    command's lead, clipped per joint to ``max_command_lead`` and scaled so that its inward
+    axial part ≤ ``max_axial_lead`` (m) and its tilt about x_P/y_P ≤ ``max_tilt_lead`` (rad)),
+    and ``d_dot = a·v`` (m/s)."""
+    n = vcols.shape[0]
+    Jw = np.empty((3, n))
+    Jv = np.empty((3, n))
+    for j in range(n):
+        c = vcols[j]
+        for r in range(3):
+            sw = 0.0
+            sv = 0.0
+            for m in range(3):
+                sw += R_SW[r, m] * J[m, c]
+                sv += R_SW[r, m] * J[3 + m, c]
+            Jw[r, j] = sw
+            Jv[r, j] = sv
+    a = np.empty(n)
+    Tt = np.empty((2, n))
+    for j in range(n):
+        a[j] = R_SP[0, 2] * Jv[0, j] + R_SP[1, 2] * Jv[1, j] + R_SP[2, 2] * Jv[2, j]
+        for r in range(2):
+            Tt[r, j] = R_SP[0, r] * Jv[0, j] + R_SP[1, r] * Jv[1, j] + R_SP[2, r] * Jv[2, j]
+    base = q.copy()
+    if use_lead:
+        lead = np.empty(n)
+        axial = 0.0
+        w0 = 0.0
+        w1 = 0.0
+        w2 = 0.0
+        for j in range(n):
+            lead[j] = min(max(last_q_cmd[j] - q[j], -max_command_lead), max_command_lead)
+            axial += a[j] * lead[j]
+            w0 += Jw[0, j] * lead[j]
+            w1 += Jw[1, j] * lead[j]
+            w2 += Jw[2, j] * lead[j]
+        tw0 = R_SP[0, 0] * w0 + R_SP[1, 0] * w1 + R_SP[2, 0] * w2
+        tw1 = R_SP[0, 1] * w0 + R_SP[1, 1] * w1 + R_SP[2, 1] * w2
+        tilt = math.hypot(tw0, tw1)
+        scale = min(1.0, max_axial_lead / axial if axial > max_axial_lead else 1.0,
+                    max_tilt_lead / tilt if tilt > max_tilt_lead else 1.0)
+        for j in range(n):
+            base[j] = q[j] + scale * lead[j]
+    d_dot = 0.0
+    for j in range(n):
+        d_dot += a[j] * v[j]
+    return Jw, a, Tt, base, d_dot
+
+
+@njit(**_JIT)
+def axial_step(p_prev: np.ndarray, n_prev: np.ndarray, d_prev: float, p: np.ndarray,
+               n_axis: np.ndarray) -> float:
+    """The commanded probe face's accumulated displacement along its own axis (m): ``d_prev``
+    plus the step ``p − p_prev`` projected on the mean of the two axes (trapezoidal)."""
+    acc = 0.0
+    for i in range(3):
+        acc += (n_prev[i] + n_axis[i]) * (p[i] - p_prev[i])
+    return d_prev + 0.5 * acc
+
+
+#: Entries of ``plan_qp``'s ``prm`` (``HybridForceOrientationMpc`` packs its configuration once).
+PLAN_PARAMS = (
+    "period", "disturbance_gain", "max_disturbance_rate", "stiffness_safety_factor",
+    "constraint_stiffness_floor", "safety_rate_threshold", "safety_rate_min_force", "rise_decay",
+    "force_cap", "max_orientation_error", "max_normal_speed", "max_position_lag",
+    "max_retreat_speed", "w_force", "w_normal_velocity", "w_orientation", "w_tangential",
+    "w_smooth", "w_posture", "slack_l1", "slack_l2",
+)
+
+
+@njit(**_JIT)
+def plan_qp(Q: np.ndarray, b: np.ndarray, A: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+            carry: np.ndarray, hist: np.ndarray, has_hist: bool, anchor: np.ndarray,
+            f_dist: np.ndarray,
+            H_const: np.ndarray, A_smooth_first: np.ndarray, Dh: np.ndarray, t: np.ndarray,
+            c_force: np.ndarray, c_orient: np.ndarray, c_tang: np.ndarray,
+            rise_weights: np.ndarray, v_limit: np.ndarray, q_lower: np.ndarray,
+            q_upper: np.ndarray,
+            Jw: np.ndarray, Tt: np.ndarray, a: np.ndarray, R_SP: np.ndarray, p_SP: np.ndarray,
+            q_target: np.ndarray, q: np.ndarray, v: np.ndarray, base: np.ndarray,
+            q_nominal: np.ndarray,
+            fz: float, d_dot: float, k_hat: float, b_hat: float, in_contact: bool,
+            f_pred_next: float, fz_target: float, force_mode: bool, normal_velocity: float,
+            max_normal_speed: float, prm: np.ndarray):
+    """The MPC tick between the contact estimate and the solve (``HybridForceOrientationMpc.step``,
+    whose comments explain each term): the disturbance and force-rise filters, the force target,
+    the orientation and tangential errors, the force row's bound (with the retreat mode), then
+    ``assemble_qp`` and ``qp_bounds``.
+
+    In place: the QP buffers ``Q, b, A`` (task rows), ``lb, ub``; ``carry`` = (disturbance rate
+    N/s, held rise rate N/s, held force N); ``hist`` the last readings of fz (N; filled with
+    ``fz`` first when ``has_hist`` is false); ``anchor`` (m, in S; slid along the probe axis to
+    the face); ``f_dist`` the predicted disturbance force per knot (N). ``f_pred_next`` NaN:
+    none; ``max_normal_speed`` NaN: the configured one; ``prm`` the ``PLAN_PARAMS`` (a NaN
+    ``safety_rate_threshold``: no rise detection). Returns
+    ``(f_spring, fz_used, clamped, ang, tangential_error, vn_max)`` (N, N, bool, rad, m, m/s).
+    """
+    N = Dh.shape[0]
+    n = a.shape[0]
+    period = prm[0]
+    gain = prm[1]
+    max_dr = prm[2]
+    cap = prm[8]
+    f_spring = fz - b_hat * d_dot
+    if in_contact and not math.isnan(f_pred_next) and gain > 0:
+        rate = (fz - f_pred_next) / period
+        carry[0] = min(max((1.0 - gain) * carry[0] + gain * rate, -max_dr), max_dr)
+    elif not in_contact:
+        carry[0] = 0.0
+    for k in range(N):
+        f_dist[k] = carry[0] * t[k]
+    k_in = prm[3] * max(k_hat, prm[4])
+    W = hist.shape[0]
+    if not has_hist:
+        for i in range(W):
+            hist[i] = fz
+    for i in range(W - 1):
+        hist[i] = hist[i + 1]
+    hist[W - 1] = fz
+    acc = 0.0
+    for i in range(W):
+        acc += rise_weights[i] * hist[i]
+    rise = acc / period - k_in * max(d_dot, 0.0)
+    thr = prm[5]
+    if math.isnan(thr) or rise < thr or fz < prm[6]:
+        rise = 0.0
+    decay = prm[7]
+    carry[1] = max(rise, decay * carry[1])
+    carry[2] = max(fz, decay * carry[2]) if carry[1] > 0 else fz
+
+    fz_used = min(max(fz_target, 0.0), cap)
+    clamped = fz_used != fz_target
+
+    e_R = orientation_error(q_target, R_SP)
+    ang = math.sqrt(e_R[0] * e_R[0] + e_R[1] * e_R[1] + e_R[2] * e_R[2])
+    max_err = prm[9]
+    e_c = e_R if ang <= max_err else e_R * (max_err / ang)
+    proj = 0.0
+    for i in range(3):
+        proj += R_SP[i, 2] * (anchor[i] - p_SP[i])
+    for i in range(3):
+        anchor[i] = anchor[i] - R_SP[i, 2] * proj
+    e_t = np.empty(2)
+    for r in range(2):
+        e_t[r] = (R_SP[0, r] * (anchor[0] - p_SP[0]) + R_SP[1, r] * (anchor[1] - p_SP[1])
+                  + R_SP[2, r] * (anchor[2] - p_SP[2]))
+
+    vn_max = prm[10]
+    if not math.isnan(max_normal_speed):
+        vn_max = min(max(max_normal_speed, 0.0), vn_max)
+    f_now = max(f_spring, carry[2]) if carry[1] > 0 else f_spring
+    lag = 0.0
+    for j in range(n):
+        lag += a[j] * (base[j] - q[j])
+    pending = max(0.0, min(lag, prm[11] * d_dot))
+    room = np.empty(N)
+    for k in range(N):
+        f_rise = max(max(f_dist[k], 0.0), carry[1] * t[k]) + k_in * pending
+        room[k] = cap - f_now - f_rise
+    vn_in, vn_out, k_row = vn_max, vn_max, k_in
+    if room[N - 1] < 0.0:
+        vn_out = max(vn_max, prm[12])
+        vn_in, k_row = 0.0, max(k_hat, 1e-6)
+        if carry[1] > 0.0:
+            vn_in = -min(0.8 * vn_out, carry[1] / k_row)
+        last = room[N - 1]
+        for k in range(N):
+            room[k] = max(min(room[k], last * t[k] / t[N - 1]), -0.8 * k_row * vn_out * t[k])
+
+    M_n = np.empty((N, N))
+    e_n = np.empty(N)
+    if force_mode:
+        for k in range(N):
+            for m in range(N):
+                M_n[k, m] = k_hat * (1.0 if k == m else 0.0) + b_hat * Dh[k, m]
+            e_n[k] = f_spring + f_dist[k] - (fz_used + (f_spring - fz_used) * c_force[k])
+        w_n = prm[13]
+    else:
+        M_n[:, :] = Dh
+        e_n[:] = -normal_velocity
+        w_n = prm[14]
+    v_clip = np.empty(n)
+    dq_nominal = np.empty(n)
+    for j in range(n):
+        v_clip[j] = min(max(v[j], -v_limit[j]), v_limit[j])
+        dq_nominal[j] = q_nominal[j] - base[j]
+    assemble_qp(Q, b, A, H_const, A_smooth_first, Dh, Jw, Tt, a, e_c, e_t, c_orient, c_tang,
+                v_clip, dq_nominal, M_n, e_n, w_n, k_row, b_hat, prm[15], prm[16], prm[17],
+                prm[18], prm[19], prm[20])
+    qp_bounds(lb, ub, q_lower, q_upper, base, vn_in, vn_out, room)
+    return f_spring, fz_used, clamped, ang, math.hypot(e_t[0], e_t[1]), vn_max
+
+
+@njit(**_JIT)
+def finish_command(x: np.ndarray, lb: np.ndarray, ub: np.ndarray, step_max: np.ndarray,
+                   Dh: np.ndarray, a: np.ndarray, base: np.ndarray, period: float,
+                   f_spring: float, f_dist: np.ndarray, k_hat: float, b_hat: float,
+                   cap: float, feedforward: bool):
+    """From the QP's solution ``x``: ``(q_cmd, tau, f_pred, u0, slack)`` — the command
+    ``base + X_1`` (``first_command``'s exact clipping, rad), the feed-forward torque of the
+    predicted first-knot force along the probe axis (``aᵀ·clip(f_pred[0], 0, cap)``, N·m; zeros
+    without ``feedforward``), the predicted normal force per knot (N), the first interval's
+    joint velocity (rad/s) and the force slack (N, ≥ 0)."""
+    n = a.shape[0]
+    N = Dh.shape[0]
+    dq1, plan = first_command(x, lb, ub, step_max, Dh, a)
+    q_cmd = np.empty(n)
+    u0 = np.empty(n)
+    for j in range(n):
+        q_cmd[j] = base[j] + dq1[j]
+        u0[j] = dq1[j] / period
+    f_pred = np.empty(N)
+    for k in range(N):
+        f_pred[k] = f_spring + f_dist[k] + k_hat * plan[k] + b_hat * plan[N + k]
+    tau = np.zeros(n)
+    if feedforward:
+        f0 = min(max(f_pred[0], 0.0), cap)
+        for j in range(n):
+            tau[j] = a[j] * f0
+    return q_cmd, tau, f_pred, u0, max(x[x.shape[0] - 1], 0.0)

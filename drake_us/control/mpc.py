@@ -41,7 +41,13 @@ from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
 
 from drake_us.control.config import MpcConfig
 from drake_us.control.contact import ContactStiffnessEstimator
-from drake_us.control.kernels import assemble_qp, first_command, orientation_error, qp_bounds
+from drake_us.control.kernels import (
+    PLAN_PARAMS,
+    axial_step,
+    finish_command,
+    plan_qp,
+    tick_kinematics,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -212,6 +218,15 @@ class HybridForceOrientationMpc:
                                    np.zeros(N), np.full(N, -_INF), -vmax])
         self._ub = np.concatenate([np.zeros(nx), [_INF], np.full(3 * N, c.max_orientation_rate),
                                    np.zeros(2 * N), vmax])
+        # The scalars of kernels.plan_qp (read here, once: like the weights and time constants
+        # above, the configuration is the one the controller was built with).
+        values = dict(
+            period=self.period, rise_decay=self._rise_decay, force_cap=self.force_cap,
+            safety_rate_threshold=math.nan if c.safety_rate_threshold is None
+            else c.safety_rate_threshold,
+        )
+        self._prm = np.array([float(values[k]) if k in values else float(getattr(c, k))
+                              for k in PLAN_PARAMS])
         self._solver_kind = c.qp_solver
         if c.qp_solver == "osqp":
             self._build_osqp()
@@ -224,9 +239,9 @@ class HybridForceOrientationMpc:
         self._axial: tuple[FloatArray, FloatArray, float] | None = None
         self._axial_d = 0.0
         self._f_pred_next: float | None = None
-        self._dist_rate = 0.0
-        self._rise_rate = 0.0
-        self._f_held = 0.0
+        # (disturbance rate N/s, held force-rise rate N/s, held force N), updated in place by
+        # kernels.plan_qp
+        self._carry = np.zeros(3)
         self._fz_hist: FloatArray | None = None
 
     def _build_osqp(self) -> None:
@@ -285,9 +300,7 @@ class HybridForceOrientationMpc:
         self._axial = None
         self._axial_d = 0.0
         self._f_pred_next = None
-        self._dist_rate = 0.0
-        self._rise_rate = 0.0
-        self._f_held = 0.0
+        self._carry = np.zeros(3)
         self._fz_hist = None
         self.estimator.reset()
 
@@ -327,7 +340,7 @@ class HybridForceOrientationMpc:
         vec[i] = self._axial_d
         i += 1
         put(self._f_pred_next, 1)
-        vec[i : i + 3] = self._dist_rate, self._rise_rate, self._f_held
+        vec[i : i + 3] = self._carry
         i += 3
         put(self._fz_hist, _RISE_WINDOW)
         put(self._last_q_cmd, self.n)
@@ -362,9 +375,7 @@ class HybridForceOrientationMpc:
         self._axial = None if ax is None else (ax[:3], ax[3:], self._axial_d)
         f = take(1)
         self._f_pred_next = None if f is None else float(f[0])
-        self._dist_rate = float(a[i])
-        self._rise_rate = float(a[i + 1])
-        self._f_held = float(a[i + 2])
+        self._carry = a[i : i + 3].copy()
         i += 3
         self._fz_hist = take(_RISE_WINDOW)
         self._last_q_cmd = take(self.n)
@@ -442,27 +453,20 @@ class HybridForceOrientationMpc:
         J = self.plant.CalcJacobianSpatialVelocity(
             self.context, self._wrt, self.frame_P, self._zero3,
             self.plant.world_frame(), self.plant.world_frame(),
-        )[:, self._vcols]  # fmt: skip
-        Jw = self.R_SW @ J[:3]
-        Jv = self.R_SW @ J[3:]
-        nrm = R_SP[:, 2]
-        T_P = R_SP[:, :2].T  # rows x_P, y_P in S
-        a = nrm @ Jv  # probe-axis speed per joint velocity (m/rad)
-        Tt = T_P @ Jv
-        base = q
-        if c.integrate_commands and self._last_q_cmd is not None:
-            lead = np.minimum(np.maximum(self._last_q_cmd - q, -c.max_command_lead),
-                              c.max_command_lead)
-            # The part of the lead that presses the face into the skin when the arm catches up
-            # (inward along the axis, tilt about x_P/y_P) is bounded: an arm that stopped
-            # following (lost commands) would otherwise jump by the whole lead when it resumes
-            # (docs/reliability.md). Yaw about the beam and slides are not bounded by this.
-            axial = float(a @ lead)
-            tw = T_P @ (Jw @ lead)
-            tilt = math.hypot(tw[0], tw[1])
-            scale = min(1.0, c.max_axial_lead / axial if axial > c.max_axial_lead else 1.0,
-                        c.max_tilt_lead / tilt if tilt > c.max_tilt_lead else 1.0)
-            base = q + scale * lead
+        )  # fmt: skip
+        # Jw, a = z_Pᵀ·Jv, Tt = [x_P y_P]ᵀ·Jv (Jacobians in S), and the base: the plan starts
+        # from the last command when it leads the measurement by no more than
+        # max_command_lead, and the increments X_k are applied to it. The part of the lead that
+        # presses the face into the skin when the arm catches up (inward along the axis, tilt
+        # about x_P/y_P) is bounded: an arm that stopped following (lost commands) would
+        # otherwise jump by the whole lead when it resumes (docs/reliability.md). Yaw about the
+        # beam and slides are not bounded by this. (kernels.tick_kinematics)
+        use_lead = c.integrate_commands and self._last_q_cmd is not None
+        Jw, a, Tt, base, d_dot = tick_kinematics(
+            J, self._vcols, self.R_SW, R_SP, q, v,
+            self._last_q_cmd if use_lead else q, use_lead,
+            c.max_command_lead, c.max_axial_lead, c.max_tilt_lead,
+        )  # fmt: skip
         X_SB = self.probe_pose_S(base)  # commanded probe pose: drives the stiffness regressor
         p_SB, n_SB = X_SB.translation(), X_SB.rotation().matrix()[:, 2]
 
@@ -472,109 +476,64 @@ class HybridForceOrientationMpc:
         # regressing on the command folds the arm's own compliance into k̂, which is what the
         # plan (made in command space) needs.
         fz = float(w[2])
-        d_dot = float(a @ v)
         if self._axial is not None:
             p_prev, n_prev, d_prev = self._axial
-            self._axial_d = d_prev + 0.5 * float((n_prev + n_SB) @ (p_SB - p_prev))
+            self._axial_d = axial_step(p_prev, n_prev, d_prev, p_SB, n_SB)
         self._axial = (p_SB, n_SB, self._axial_d)
         est = self.estimator.update(self._axial_d, d_dot, fz)
         k_hat, b_hat = est.stiffness, est.damping
-        f_spring = fz - b_hat * d_dot
-        if est.in_contact and self._f_pred_next is not None and c.disturbance_gain > 0:
-            rate = (fz - self._f_pred_next) / self.period
-            self._dist_rate = min(max(
-                (1.0 - c.disturbance_gain) * self._dist_rate + c.disturbance_gain * rate,
-                -c.max_disturbance_rate), c.max_disturbance_rate)
-        elif not est.in_contact:
-            self._dist_rate = 0.0
-        f_dist = self._dist_rate * self.t  # predicted disturbance force at each knot (N)
-        # Force-rise rate the probe's own motion does not explain (the patient moving in): the
-        # least-squares slope of the last readings, less what the probe's inward speed makes at
-        # the bound's stiffness; counted above a threshold (single-tick jumps of the reading,
-        # the probe's inertia on the sensor, average out of the slope), held with a decay.
-        k_in = c.stiffness_safety_factor * max(k_hat, c.constraint_stiffness_floor)
-        hist = np.full(_RISE_WINDOW, fz) if self._fz_hist is None else self._fz_hist
-        self._fz_hist = hist = np.concatenate([hist[1:], [fz]])
-        rise = float(_RISE_WEIGHTS @ hist) / self.period - k_in * max(d_dot, 0.0)
-        if c.safety_rate_threshold is None or rise < c.safety_rate_threshold \
-                or fz < c.safety_rate_min_force:
-            # A rise counts only where the force it would carry to the cap is already high: the
-            # probe's own inertia swings the reading by ±10 N while it backs out fast, and
-            # counting those swings kept a retreat going away from the patient (volunteer 7,
-            # docs/reliability.md).
-            rise = 0.0
-        decay = self._rise_decay
-        self._rise_rate = max(rise, decay * self._rise_rate)
-        # While a rise is held, so is the force it raised: the retreat's own readings are low.
-        self._f_held = max(fz, decay * self._f_held) if self._rise_rate > 0 else fz
-
-        cap = self.force_cap
-        fz_used = min(max(float(fz_target), 0.0), cap)
-        clamped = fz_used != float(fz_target)
-
-        e_R = orientation_error(qt, R_SP)
-        ang = math.sqrt(float(e_R @ e_R))
-        e_c = e_R if ang <= c.max_orientation_error else e_R * (c.max_orientation_error / ang)
         if self._anchor is None:
             self._anchor = p_SP.copy()
-        # The anchor constrains only the directions across the probe axis: slide it along the
-        # current axis to the probe face, so that an axial indentation does not turn into a
-        # tangential error when the probe tilts.
-        self._anchor = self._anchor - nrm * float(nrm @ (self._anchor - p_SP))
-        e_t = T_P @ (self._anchor - p_SP)
         if self.q_nominal is None:
             self.q_nominal = q.copy()
-
-        # ---------------------------------------------------------- constraints' force row
-        vn_max = c.max_normal_speed
-        if max_normal_speed is not None:
-            vn_max = min(max(float(max_normal_speed), 0.0), vn_max)
-        # Force bound on k·a·X_k + b̂·a·u_k − s: the cap minus the current spring force and
-        # the rising part of the disturbance ramp — or, when that is already negative beyond
-        # reach, a funnel that demands backing off at 80 % of the normal speed limit. The funnel
-        # keeps the row feasible so that the slack stays inactive (an exact-penalty slack that
-        # is active slows the solvers down and makes the plan's force jump).
-        #
-        # Safety (docs/reliability.md): the bound's stiffness is never below
-        # ``constraint_stiffness_floor`` (a low estimate would let the plan push in); the rise
-        # rate (the patient moving in) counts in the bound only, never the cost, and while it is
-        # held the bound starts from the force held with it (the retreat's readings are low:
-        # the probe's inertia loads the sensor). When the bound demands a retreat within the
-        # horizon ("retreat mode"): no interval may move in, the required retreat is spread
-        # linearly over the horizon (a plan cannot put it off to its later knots), the bound
-        # uses the plain estimate k̂ (a smaller k asks for more retreat), and the probe may back
-        # out at up to ``max_retreat_speed``.
-        f_now = max(f_spring, self._f_held) if self._rise_rate > 0 else f_spring
-        pending = max(0.0, min(float(a @ (base - q)), c.max_position_lag * d_dot))
-        f_rise = np.maximum(np.maximum(f_dist, 0.0), self._rise_rate * self.t) + k_in * pending
-        room = cap - f_now - f_rise
-        vn_in, vn_out, k_row = vn_max, vn_max, k_in
-        if room[-1] < 0.0:
-            vn_out = max(vn_max, c.max_retreat_speed)
-            vn_in, k_row = 0.0, max(k_hat, 1e-6)
-            if self._rise_rate > 0.0:
-                # The patient is moving in: follow it out at the speed its force rise implies
-                # (rate / k̂, at most 80 % of the retreat speed), not only as far as the
-                # readings ask — they read low while the probe accelerates out.
-                vn_in = -min(0.8 * vn_out, self._rise_rate / k_row)
-            room = np.maximum(np.minimum(room, room[-1] * self.t / self.t[-1]),
-                              -0.8 * k_row * vn_out * self.t)
-
-        # ---------------------------------------------------------- the QP (kernels)
-        if mode == "force":
-            M_n = k_hat * self._eye_N + b_hat * self._Dh
-            e_n = f_spring + f_dist - (fz_used + (f_spring - fz_used) * self._c_force)
-            w_n = c.w_force
-        else:
-            M_n, e_n, w_n = self._Dh, np.full(N, -float(normal_velocity)), c.w_normal_velocity
-        assemble_qp(
-            self._Q, self._b, self._A_task, self._H_const, self._A_smooth_first, self._Dh,
-            Jw, Tt, a, e_c, e_t, self._c_orient, self._c_tang,
-            np.minimum(np.maximum(v, -self.v_limit), self.v_limit), self.q_nominal - base,
-            M_n, e_n, w_n, k_row, b_hat, c.w_orientation, c.w_tangential, c.w_smooth,
-            c.w_posture, c.slack_l1, c.slack_l2,
+        has_hist = self._fz_hist is not None
+        if not has_hist:
+            self._fz_hist = np.empty(_RISE_WINDOW)
+        # kernels.plan_qp, in order:
+        # * the disturbance filter: the force the plan's last prediction missed, as a rate,
+        #   low-passed (in contact; reset out of contact); f_dist its ramp over the knots.
+        # * the force-rise rate the probe's own motion does not explain (the patient moving
+        #   in): the least-squares slope of the last readings, less what the probe's inward
+        #   speed makes at the bound's stiffness k_in; counted above a threshold (single-tick
+        #   jumps of the reading, the probe's inertia on the sensor, average out of the slope)
+        #   and only where the force it would carry to the cap is already high (the probe's
+        #   own inertia swings the reading by ±10 N while it backs out fast, and counting those
+        #   swings kept a retreat going away from the patient: volunteer 7,
+        #   docs/reliability.md), held with a decay; while a rise is held, so is the force it
+        #   raised (the retreat's own readings are low).
+        # * the force target clamped to [0, force_cap]; the orientation error (capped at
+        #   max_orientation_error); the anchor, which constrains only the directions across
+        #   the probe axis, slid along the current axis to the probe face (an axial indentation
+        #   does not turn into a tangential error when the probe tilts).
+        # * the force row: k·a·X_k + b̂·a·u_k − s ≤ the cap minus the current spring force and
+        #   the rising part of the disturbance ramp — or, when that is already negative beyond
+        #   reach, a funnel that demands backing off at 80 % of the normal speed limit. The
+        #   funnel keeps the row feasible so that the slack stays inactive (an exact-penalty
+        #   slack that is active slows the solvers down and makes the plan's force jump).
+        #   Safety (docs/reliability.md): the bound's stiffness is never below
+        #   constraint_stiffness_floor (a low estimate would let the plan push in); the rise
+        #   rate counts in the bound only, never the cost, and while it is held the bound
+        #   starts from the force held with it. When the bound demands a retreat within the
+        #   horizon ("retreat mode"): no interval may move in, the required retreat is spread
+        #   linearly over the horizon (a plan cannot put it off to its later knots), the bound
+        #   uses the plain estimate k̂ (a smaller k asks for more retreat), the probe may back
+        #   out at up to max_retreat_speed, and while the patient is moving in it follows it
+        #   out at the speed its force rise implies (rate / k̂, at most 80 % of the retreat
+        #   speed), not only as far as the readings ask.
+        # * the QP (assemble_qp: force mode tracks fz* through k̂ I + b̂ Dh, velocity mode
+        #   the normal speed through Dh) and its bounds (qp_bounds).
+        f_dist = np.empty(N)
+        f_spring, fz_used, clamped, ang, tang_err, vn_max = plan_qp(
+            self._Q, self._b, self._A_task, self._lb, self._ub, self._carry, self._fz_hist,
+            has_hist, self._anchor, f_dist,
+            self._H_const, self._A_smooth_first, self._Dh, self.t, self._c_force,
+            self._c_orient, self._c_tang, _RISE_WEIGHTS, self.v_limit, self.q_lower,
+            self.q_upper, Jw, Tt, a, R_SP, p_SP, qt, q, v, base, self.q_nominal,
+            fz, d_dot, k_hat, b_hat, est.in_contact,
+            math.nan if self._f_pred_next is None else self._f_pred_next, float(fz_target),
+            mode == "force", 0.0 if normal_velocity is None else float(normal_velocity),
+            math.nan if max_normal_speed is None else float(max_normal_speed), self._prm,
         )  # fmt: skip
-        qp_bounds(self._lb, self._ub, self.q_lower, self.q_upper, base, vn_in, vn_out, room)
 
         t_solve, t_cpu = time.perf_counter(), time.thread_time()
         x, ok, iterations = self._solve_qp()
@@ -582,10 +541,12 @@ class HybridForceOrientationMpc:
         solve_cpu = time.thread_time() - t_cpu
         if not ok or not math.isfinite(float(x @ x)):
             self._warm = None
-            if fz > cap:
+            if fz > self.force_cap:
                 # Over the cap with no plan: back straight out along the probe axis without
                 # rotating (least-norm joint velocity for that twist, scaled into the velocity
                 # limits) rather than hold against the patient.
+                nrm = R_SP[:, 2]
+                Jv = self.R_SW @ J[3:][:, self._vcols]
                 twist = np.concatenate([np.zeros(3), -vn_max * nrm])
                 u = np.linalg.lstsq(np.vstack([Jw, Jv]), twist, rcond=None)[0]
                 u *= min(1.0, float(np.min(self.v_limit / np.maximum(np.abs(u), 1e-12))))
@@ -599,18 +560,14 @@ class HybridForceOrientationMpc:
                 )  # fmt: skip
             return self._hold(q, w, mode, _STATUS_FALLBACK, t_start, iterations=iterations)
         self._warm = x
-        slack = float(max(x[-1], 0.0))
-        # The solver meets the rows to its tolerance; the command meets the limits exactly.
-        dq1, plan = first_command(x, self._lb, self._ub, self._step_max, self._Dh, a)
-        q_cmd = base + dq1
-        u0 = dq1 / self.period
-        f_pred = f_spring + f_dist + k_hat * plan[:N] + b_hat * plan[N:]
+        # The solver meets the rows to its tolerance; the command meets the limits exactly
+        # (kernels.first_command). The feed-forward torque is Jᵀ of the predicted first-knot
+        # force along the probe axis: J_vᵀ R_WS n·f = aᵀ f.
+        q_cmd, tau, f_pred, u0, slack = finish_command(
+            x, self._lb, self._ub, self._step_max, self._Dh, a, base, self.period, f_spring,
+            f_dist, k_hat, b_hat, self.force_cap, c.feedforward_torque,
+        )  # fmt: skip
         self._f_pred_next = float(f_pred[0])
-
-        tau = np.zeros(n)
-        if c.feedforward_torque:
-            n_W = self._R_WS @ nrm
-            tau = J[3:].T @ (n_W * min(max(float(f_pred[0]), 0.0), cap))
         self._last_q_cmd = q_cmd.copy()
         diag = MpcDiagnostics(
             status=_STATUS_OK,
@@ -625,7 +582,7 @@ class HybridForceOrientationMpc:
             fz_predicted=f_pred,
             force_slack=slack,
             orientation_error_rad=ang,
-            tangential_error_m=math.hypot(float(e_t[0]), float(e_t[1])),
+            tangential_error_m=tang_err,
             normal_velocity=float(a @ u0),
             joint_velocity=u0,
             stiffness=k_hat,
