@@ -316,6 +316,17 @@ def test_state_vector_round_trip_reproduces_commands(arm, q_above):
         q, v, w = sim.step(qa)
     with pytest.raises(ValueError, match="set_state"):
         b.set_state(np.zeros(3))
+    # Restoring an earlier state into the same object (after it moved on) replays the same
+    # commands; an earlier state with a NaN written into it is rejected, not taken as current.
+    x = b.get_state()
+    q1, _, _ = b.step(q, v, w, target, 11.0)
+    b.step(q, v, w, target, 11.0)
+    b.set_state(x)
+    np.testing.assert_array_equal(b.step(q, v, w, target, 11.0)[0], q1)
+    x_bad = b.get_state()
+    x_bad[-1] = np.nan
+    with pytest.raises(ValueError, match="set_state"):
+        b.set_state(x_bad)
 
 
 @pytest.mark.parametrize("solver", _FAILING_SOLVERS, ids=["daqp", "osqp"])

@@ -224,6 +224,19 @@ def test_state_vector_round_trip_and_determinism():
         SupervisorState.from_vector(np.zeros(3))
 
 
+def test_state_vector_decodes_to_enum_members_and_rejects_bad_codes():
+    x = SupervisorState(phase=Phase.SCAN, fault=Fault.STALE_FT, phase_start_s=1.5,
+                        hold_quat=(0.0, 1.0, 0.0, 0.0), stop_requested=True).to_vector()
+    s = SupervisorState.from_vector(x)
+    assert s.phase is Phase.SCAN and s.fault is Fault.STALE_FT and s.stop_requested is True
+    assert s.hold_quat == (0.0, 1.0, 0.0, 0.0) and type(s.phase_start_s) is float
+    for i, bad in ((0, -1.0), (0, float(len(Phase))), (1, float(len(Fault))), (0, np.nan)):
+        y = x.copy()
+        y[i] = bad
+        with pytest.raises(ValueError, match="bad phase/fault code"):
+            SupervisorState.from_vector(y)
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="align_force"):
         SupervisorConfig(align_force=24.0)

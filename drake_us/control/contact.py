@@ -78,8 +78,8 @@ class ContactStiffnessEstimator:
 
     @property
     def estimate(self) -> ContactEstimate:
-        k, b, off = self._theta
-        return ContactEstimate(float(k), float(b), float(off), self._in_contact, self._samples)
+        k, b, off = self._theta.tolist()
+        return ContactEstimate(k, b, off, self._in_contact, self._samples)
 
     def update(self, displacement: float, velocity: float, force: float) -> ContactEstimate:
         """Adds one sample: displacement d (m) and rate ḋ (m/s) along the probe axis, normal force
@@ -113,15 +113,13 @@ class ContactStiffnessEstimator:
     def to_vector(self) -> FloatArray:
         """State as a flat vector (for a Drake context): info (9), eta (3), theta0 (3), theta (3),
         in_contact, samples — 20 entries."""
-        return np.concatenate(
-            [
-                self._info.ravel(),
-                self._eta,
-                self._theta0,
-                self._theta,
-                [float(self._in_contact), float(self._samples)],
-            ]
-        )
+        out = np.empty(20)
+        out[:9] = self._info.ravel()
+        out[9:12] = self._eta
+        out[12:15] = self._theta0
+        out[15:18] = self._theta
+        out[18], out[19] = float(self._in_contact), float(self._samples)
+        return out
 
     def set_from_vector(self, x: FloatArray) -> None:
         """Inverse of ``to_vector``."""

@@ -148,6 +148,7 @@ class HybridForceOrientationMpc:
         self.R_SW = X_WS.rotation().inverse().matrix()
         self.instance = model_instance
         self._wrt = JacobianWrtVariable.kV
+        self._W = plant.world_frame()
 
         nq = plant.num_positions(model_instance)
         nv = plant.num_velocities(model_instance)
@@ -353,8 +354,10 @@ class HybridForceOrientationMpc:
     def set_state(self, x: FloatArray) -> None:
         """Inverse of ``get_state``; ValueError on a wrong size or non-finite values."""
         a = np.asarray(x, dtype=float).reshape(-1)
-        if self._state_vec is not None and np.array_equal(a, self._state_vec):
-            return  # already in this state (the controller restores it every tick)
+        if self._state_vec is not None and a.tobytes() == self._state_vec.tobytes():
+            # already in this state (the controller restores it every tick); the stored vector
+            # is finite, so an identical one is too
+            return
         if a.shape != (self.state_size,) or not np.isfinite(a).all():
             raise ValueError(
                 f"HybridForceOrientationMpc.set_state: expected {self.state_size} finite values, "
@@ -391,8 +394,7 @@ class HybridForceOrientationMpc:
     def probe_pose_S(self, q: FloatArray):
         """X_SP (``RigidTransform``) at arm joint positions q; sets the plant context."""
         self.plant.SetPositions(self.context, self.instance, q)
-        W = self.plant.world_frame()
-        return self._X_SW @ self.plant.CalcRelativeTransform(self.context, W, self.frame_P)
+        return self._X_SW @ self.plant.CalcRelativeTransform(self.context, self._W, self.frame_P)
 
     # ------------------------------------------------------------------ tick
 
@@ -451,8 +453,7 @@ class HybridForceOrientationMpc:
         R_SP = X_SP.rotation().matrix()
         p_SP = X_SP.translation()
         J = self.plant.CalcJacobianSpatialVelocity(
-            self.context, self._wrt, self.frame_P, self._zero3,
-            self.plant.world_frame(), self.plant.world_frame(),
+            self.context, self._wrt, self.frame_P, self._zero3, self._W, self._W,
         )  # fmt: skip
         # Jw, a = z_Pᵀ·Jv, Tt = [x_P y_P]ᵀ·Jv (Jacobians in S), and the base: the plan starts
         # from the last command when it leads the measurement by no more than

@@ -124,13 +124,15 @@ class ScanControllerCore:
         self._q0 = q0
         self.q_SP_start = _IDENTITY.copy() if q_SP_start is None else quat_canonical(
             quat_normalize(np.asarray(q_SP_start, dtype=np.float64).reshape(4)))
+        # where the target filter waits outside SCAN: the ALIGN target
+        self._filter_align = filter_state(self.q_SP_start, c.supervisor.align_force)
 
     def initial_state(self) -> np.ndarray:
         """The state vector before the first tick (command = ``q_initial``)."""
         sl = self.layout
         x0 = np.zeros(self.size)
         x0[sl["sup"]] = SupervisorState(hold_quat=tuple(self.q_SP_start)).to_vector()
-        x0[sl["filter"]] = filter_state(self.q_SP_start, self.config.supervisor.align_force)
+        x0[sl["filter"]] = self._filter_align
         self.mpc.reset()
         x0[sl["mpc"]] = self.mpc.get_state()
         x0[sl["q_cmd"]] = self._q0
@@ -179,7 +181,7 @@ class ScanControllerCore:
             x[sl["filter"]] = filt_next
         elif state.phase != Phase.SCAN:
             # Outside SCAN the filter waits at the ALIGN target, where SCAN starts from.
-            x[sl["filter"]] = filter_state(self.q_SP_start, sup.align_force)
+            x[sl["filter"]] = self._filter_align
 
         self.mpc.set_state(x[sl["mpc"]])
         q_cmd, tau, diag = self.mpc.step(
@@ -196,8 +198,9 @@ class ScanControllerCore:
             # report the smoothed target, clipped as the supervisor clips
             x[sl["tfz"]] = min(max(float(filt_next[4]), sup.contact_force),
                                sup.force_limit - sup.force_margin)
-        p_cmd = self.mpc.probe_pose_S(q_cmd).translation()
-        x[sl["pose"]] = np.concatenate([cmd.q_SP_target, p_cmd])
+        pose = sl["pose"].start
+        x[pose : pose + 4] = cmd.q_SP_target
+        x[pose + 4 : pose + 7] = self.mpc.probe_pose_S(q_cmd).translation()
         x[sl["diag"]] = [
             STATUS_CODES.get(diag.status, 3), diag.solve_time_s, diag.solve_cpu_time_s,
             diag.iterations, diag.fz_measured, diag.fz_target_used,

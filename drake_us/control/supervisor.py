@@ -74,6 +74,13 @@ class Fault(IntEnum):
     APPROACH_TIMEOUT = 6
 
 
+#: The codes' members by value (both enums number from 0 without gaps).
+_PHASES = tuple(Phase)
+_FAULTS = tuple(Fault)
+assert all(int(p) == i for i, p in enumerate(_PHASES)) and all(
+    int(f) == i for i, f in enumerate(_FAULTS))
+
+
 @dataclass(frozen=True)
 class SupervisorState:
     """Phase, latched fault and timers (s, the caller's clock); NaN marks an unset time."""
@@ -116,20 +123,15 @@ class SupervisorState:
             raise ValueError(
                 f"SupervisorState.from_vector: expected {cls.SIZE} values, got {a.shape}"
             )
+        v = a.tolist()  # Python floats: one conversion for the twelve reads below
         try:
-            phase, fault = Phase(int(round(a[0]))), Fault(int(round(a[1])))
+            ip, jf = int(round(v[0])), int(round(v[1]))
+            if not (0 <= ip < len(_PHASES) and 0 <= jf < len(_FAULTS)):
+                raise ValueError("out of range")
         except ValueError as err:
             raise ValueError(f"SupervisorState.from_vector: bad phase/fault code in {a}") from err
-        return cls(
-            phase=phase,
-            fault=fault,
-            phase_start_s=float(a[2]),
-            low_force_since_s=float(a[3]),
-            hold_quat=tuple(a[4:8].tolist()),
-            stop_requested=bool(a[8] > 0.5),
-            ft_fingerprint=float(a[10]),
-            ft_repeat_since_s=float(a[11]),
-        )
+        return cls(_PHASES[ip], _FAULTS[jf], v[2], v[3], (v[4], v[5], v[6], v[7]), v[8] > 0.5,
+                   v[10], v[11])
 
 
 @dataclass(frozen=True)
@@ -177,6 +179,13 @@ class SupervisorEvent:
     message: str = field(default="")
 
 
+def _as_vector(x) -> FloatArray:
+    """x as a 1-D float64 array (itself when it already is one)."""
+    if type(x) is np.ndarray and x.ndim == 1 and x.dtype == np.float64:
+        return x
+    return np.asarray(x, dtype=float).reshape(-1)
+
+
 def _finite(x) -> bool:
     """Not None and every value finite (a sum of squares: NaN or inf anywhere, or a value
     beyond 1e150, makes it non-finite)."""
@@ -184,12 +193,12 @@ def _finite(x) -> bool:
         return False
     if isinstance(x, (float, int)):
         return math.isfinite(x)
-    a = np.asarray(x, dtype=float).reshape(-1)
+    a = _as_vector(x)
     return math.isfinite(float(a @ a))
 
 
 def _norm(x) -> float:
-    a = np.asarray(x, dtype=float).reshape(-1)
+    a = _as_vector(x)
     return math.sqrt(float(a @ a))
 
 
@@ -213,13 +222,14 @@ def _detect_fault(
 ) -> tuple[Fault, str]:
     """The fault this tick reveals (NONE if none), and a message."""
     active = state.phase in (Phase.APPROACH, Phase.ALIGN, Phase.SCAN)
-    w = np.asarray(inp.wrench_T, dtype=float).reshape(-1)
-    values = [inp.t, inp.wrench_stamp_s, w, inp.q_SP_measured]
-    if state.phase == Phase.SCAN:
-        values += [inp.policy_quat, inp.policy_fz]
-    if inp.extra is not None:
-        values.append(inp.extra)
-    if w.shape != (6,) or not all(_finite(x) for x in values):
+    w = _as_vector(inp.wrench_T)
+    scan = state.phase == Phase.SCAN
+    if w.shape != (6,) or not (
+        _finite(inp.t) and _finite(inp.wrench_stamp_s) and _finite(w)
+        and _finite(inp.q_SP_measured)
+        and (not scan or (_finite(inp.policy_quat) and _finite(inp.policy_fz)))
+        and (inp.extra is None or _finite(inp.extra))
+    ):
         return Fault.NON_FINITE, "non-finite or missing input"
     if not _norm(inp.q_SP_measured) > 1e-9 or (
         state.phase == Phase.SCAN and not _norm(inp.policy_quat) > 1e-9
@@ -255,7 +265,7 @@ def supervisor_step(
 ) -> tuple[SupervisorState, ControlCommand, SupervisorEvent | None]:
     """One tick: (new state, command for the MPC, transition event or None). Pure."""
     t = float(inp.t) if math.isfinite(inp.t) else state.phase_start_s
-    w = np.asarray(inp.wrench_T, dtype=float).reshape(-1)
+    w = _as_vector(inp.wrench_T)
     fz = float(w[2]) if w.shape == (6,) and math.isfinite(w[2]) else float("nan")
     # Low-force timer (contact-loss detection) is updated before fault detection.
     low = fz < cfg.contact_lost_force if math.isfinite(fz) else False
@@ -321,7 +331,7 @@ def _command(
     ph = state.phase
     hold_q = np.array(state.hold_quat)
     if ph == Phase.APPROACH:
-        fz = float(np.asarray(inp.wrench_T, dtype=float).reshape(-1)[2])
+        fz = float(_as_vector(inp.wrench_T)[2])
         slow = min(max(1.0 - fz / cfg.approach_force, 0.0), 1.0) if math.isfinite(fz) else 0.0
         return ControlCommand(
             ph, state.fault, hold_q, cfg.approach_force,
@@ -335,7 +345,7 @@ def _command(
         ):
             # Only on the ALIGN -> SCAN tick (later ticks fault first): keep aligning.
             return ControlCommand(ph, state.fault, hold_q, cfg.align_force, None)
-        q = np.array(_unit_canonical(inp.policy_quat))
+        q = unit_canonical(np.asarray(inp.policy_quat, dtype=np.float64).reshape(4))
         fz = min(max(float(inp.policy_fz), cfg.contact_force), cfg.force_limit - cfg.force_margin)
         return ControlCommand(ph, state.fault, q, fz, None)
     if ph == Phase.RETRACT:
