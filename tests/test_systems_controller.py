@@ -257,3 +257,25 @@ def test_start_orientation_is_held_while_approaching_and_aligning(arm, q_start):
     # the vertical default is unchanged
     plain = ScanControllerCore(arm.plant, X_WS, q_start, ScanControllerConfig())
     np.testing.assert_array_equal(plain.initial_state()[plain.layout["tq"]], [1.0, 0, 0, 0])
+
+
+def test_outputs_are_the_state_vector_slices(arm, q_start):
+    """Each output (a state group of its own, served by Drake) equals its slice of the
+    controller's state vector after every tick, in every phase, and before the first."""
+    loop = Loop(arm, q_start)
+    sl = loop.sys._sl
+    s0 = sl["sup"].start
+    ports = {"iiwa_position": sl["q_cmd"], "iiwa_feedforward_torque": sl["tau"],
+             "phase": slice(s0, s0 + 1), "fault": slice(s0 + 1, s0 + 2),
+             "target_q_SP": sl["tq"], "target_fz": sl["tfz"], "commanded_pose_S": sl["pose"],
+             "diagnostics": sl["diag"]}
+    seen = set()
+    for i in range(160):
+        if i:
+            loop.step()
+        x = loop.ctx.get_discrete_state(loop.sys._state).get_value()
+        for name, s in ports.items():
+            np.testing.assert_array_equal(loop.out(name), x[s], err_msg=name)
+        seen.add(loop.phase())
+    assert {Phase.APPROACH, Phase.ALIGN, Phase.SCAN} <= seen
+    assert np.abs(loop.out("iiwa_feedforward_torque")).max() > 0  # a pressing command

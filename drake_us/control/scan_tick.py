@@ -12,7 +12,7 @@ the phase and the command (``supervisor_step``), and the MPC solves one QP for t
 and feed-forward torque (``HybridForceOrientationMpc``). SI units; quaternions (w, x, y, z);
 wrench (fx fy fz tx ty tz) applied by the probe to the patient, in T.
 
-State vector slices (``layout``): ``sup`` supervisor (10), ``filter`` target filter (5), ``mpc``
+State vector slices (``layout``): ``sup`` supervisor (12), ``filter`` target filter (5), ``mpc``
 the MPC's state, ``q_cmd`` (n, rad), ``tau`` (n, N·m), ``tq`` (4) and ``tfz`` (1, N) the targets
 the MPC tracked, ``pose`` (7) commanded pose in S (target orientation at the commanded face
 position), ``diag`` (``DIAGNOSTICS``).

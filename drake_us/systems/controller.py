@@ -25,11 +25,12 @@ the patient, in the F/T frame T, pressing gives fz > 0)::
 * ``probe_pose_S``: the measured probe pose in S; unconnected, it is computed from
   ``position_measured`` with the controller's own arm model and ``X_WS``.
 
-State (discrete, one vector): supervisor state (10), target-filter state (5), the MPC's state
+State (discrete): one vector, the supervisor state (12), target-filter state (5), the MPC's state
 (``mpc.state_size``: anchor, integrators, last command, warm start, contact estimate) and the
-last outputs (layout: ``ScanControllerCore.layout``). The MPC object itself is a solver
-workspace: before each tick it is loaded from the context and stored back after, so a context
-reset, a second context or a restored context reproduce the commands exactly.
+last outputs (layout: ``ScanControllerCore.layout``); and one group per output port, a copy of
+that output's slice, which the port reads directly (``DeclareStateOutputPort``). The MPC object
+itself is a solver workspace: before each tick it is loaded from the context and stored back
+after, so a context reset, a second context or a restored context reproduce the commands exactly.
 
 Transitions are logged with ``logging`` (WARNING for faults) and appended to ``events`` (a log
 only, never read back by the controller).
@@ -41,7 +42,7 @@ import logging
 
 import numpy as np
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from drake_us.control.config import ScanControllerConfig
 from drake_us.control.mpc import HybridForceOrientationMpc
@@ -76,7 +77,8 @@ class ScanController(LeafSystem):
         self.events: list[SupervisorEvent] = []
         self.n = n = core.n
         self._sl = sl = core.layout
-        self._state = self.DeclareDiscreteState(core.initial_state())
+        x0 = core.initial_state()
+        self._state = self.DeclareDiscreteState(x0)
         self.DeclarePeriodicDiscreteUpdateEvent(c.period_s, c.offset_s, self._update)
 
         self._q = self.DeclareVectorInputPort("position_measured", n)
@@ -89,16 +91,18 @@ class ScanController(LeafSystem):
         self._pose = self.DeclareVectorInputPort("probe_pose_S", 7)
         self._stop = self.DeclareVectorInputPort("stop", 1)
 
-        deps = {self.xd_ticket()}
+        # Each output is its own discrete-state group, a copy of its slice of the state vector
+        # written by the update: Drake serves it (DeclareStateOutputPort) without calling
+        # back into Python, and it changes only when the update writes it.
         s0 = sl["sup"].start
+        self._outputs: list[tuple[object, slice]] = []
         for name, s in (("iiwa_position", sl["q_cmd"]), ("iiwa_feedforward_torque", sl["tau"]),
                         ("phase", slice(s0, s0 + 1)), ("fault", slice(s0 + 1, s0 + 2)),
                         ("target_q_SP", sl["tq"]), ("target_fz", sl["tfz"]),
                         ("commanded_pose_S", sl["pose"]), ("diagnostics", sl["diag"])):
-            self.DeclareVectorOutputPort(
-                name, s.stop - s.start, lambda ctx, o, s=s: self._out(ctx, o, s),
-                prerequisites_of_calc=deps,
-            )
+            group = self.DeclareDiscreteState(x0[s])
+            self.DeclareStateOutputPort(name, group)
+            self._outputs.append((group, s))
 
     @property
     def mpc(self) -> HybridForceOrientationMpc:
@@ -108,9 +112,6 @@ class ScanController(LeafSystem):
     def phase(self, context) -> Phase:
         """The supervisor's phase in ``context`` (this system's context)."""
         return self.core.phase(context.get_discrete_state(self._state).get_value())
-
-    def _out(self, context, output: BasicVector, s: slice) -> None:
-        output.SetFromVector(context.get_discrete_state(self._state).get_value()[s])
 
     def _update(self, context, discrete_state) -> None:
         inputs = TickInputs(
@@ -134,3 +135,5 @@ class ScanController(LeafSystem):
             _log.log(level, "t=%.3f s %s -> %s (fault %s) %s", event.t, event.from_phase.name,
                      event.to_phase.name, event.fault.name, event.message)
         discrete_state.get_mutable_vector(self._state).SetFromVector(x)
+        for group, s in self._outputs:
+            discrete_state.get_mutable_vector(group).SetFromVector(x[s])

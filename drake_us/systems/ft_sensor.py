@@ -65,7 +65,8 @@ class FtSensor(LeafSystem):
     Output ports:
       wrench_T: (6,) the sampled reading, N and N·m, in T about T (zero-order hold).
       wrench_T_true: (6,) the noise-free, unquantised wrench at the current time (for scoring).
-    State (discrete, 12): bias (6) then the held sample (6); reset to zero (calibrated sensor).
+    State (discrete, two groups): the bias (6) and the held sample (6, the ``wrench_T`` output);
+    reset to zero (calibrated sensor).
     """
 
     def __init__(
@@ -103,11 +104,11 @@ class FtSensor(LeafSystem):
             "reaction_forces", plant.get_reaction_forces_output_port().Allocate()
         )
         self._noise = self.DeclareVectorInputPort("noise", 12)
-        self._state = self.DeclareDiscreteState(12)
+        self._bias = self.DeclareDiscreteState(6)
+        self._sample = self.DeclareDiscreteState(6)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
-        self.DeclareVectorOutputPort(
-            "wrench_T", 6, self._out_sample, prerequisites_of_calc={self.xd_ticket()}
-        )
+        # the held sample is the output: Drake serves it from the state without a callback
+        self.DeclareStateOutputPort("wrench_T", self._sample)
         self.DeclareVectorOutputPort("wrench_T_true", 6, self._out_true)
 
     def true_wrench(self, context) -> FloatArray:
@@ -123,17 +124,15 @@ class FtSensor(LeafSystem):
         )
 
     def _update(self, context, discrete_state) -> None:
-        x = context.get_discrete_state(self._state).get_value()
         if self._noise.HasValue(context):
             n = self._noise.Eval(context)
         else:
             n = np.zeros(12)
-        bias, sample = self._model.sample(self.true_wrench(context), x[:6], n[:6], n[6:],
-                                          self._dt)
-        discrete_state.get_mutable_vector(self._state).SetFromVector(np.concatenate([bias, sample]))
-
-    def _out_sample(self, context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._state).get_value()[6:])
+        bias, sample = self._model.sample(
+            self.true_wrench(context), context.get_discrete_state(self._bias).get_value(),
+            n[:6], n[6:], self._dt)
+        discrete_state.get_mutable_vector(self._bias).SetFromVector(bias)
+        discrete_state.get_mutable_vector(self._sample).SetFromVector(sample)
 
     def _out_true(self, context, output: BasicVector) -> None:
         output.SetFromVector(self.true_wrench(context))
