@@ -131,3 +131,25 @@ def test_matrix_to_quat_equals_scipy_for_random_rotations():
         np.testing.assert_allclose(matrix_to_quat(r.as_matrix()),
                                    quat_canonical(from_scipy_quat(r.as_quat())), atol=1e-12)
     assert matrix_to_quat(np.eye(3)).tolist() == [1.0, 0.0, 0.0, 0.0]
+
+
+def test_pose_vector_equals_from_drake_transform_exactly():
+    """The probe-pose system's fast path gives from_drake_transform's values bit for bit,
+    including the sign rule's tie at w = 0 and a Drake quaternion with w < 0."""
+    from pydrake.common.eigen_geometry import Quaternion
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    from drake_us.geometry import from_drake_transform
+    from drake_us.systems.frame_pose import pose_vector
+
+    rng = np.random.default_rng(3)
+    quats = [rng.normal(size=4) for _ in range(200)]
+    quats += [np.array([0.0, -1.0, 0.0, 0.0]), np.array([0.0, 0.0, -0.6, 0.8]),
+              np.array([-0.5, 0.5, -0.5, 0.5])]
+    for wxyz in quats:
+        X = RigidTransform(RotationMatrix(Quaternion(wxyz / np.linalg.norm(wxyz))),
+                           rng.normal(size=3))
+        q, p = from_drake_transform(X)
+        got = pose_vector(X)
+        assert got.shape == (7,) and got[0] >= 0
+        np.testing.assert_array_equal(got, np.concatenate([q, p]))

@@ -2,17 +2,34 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from drake_us.geometry import from_drake_transform
+from drake_us.geometry import GeometryError
 
 
 def pose_vector(X_AB: RigidTransform) -> np.ndarray:
-    """(7,) canonical quaternion (w, x, y, z) then translation (m) of a RigidTransform."""
-    q, p = from_drake_transform(X_AB)
-    return np.concatenate([q, p])
+    """(7,) canonical quaternion (w, x, y, z) then translation (m) of a RigidTransform
+    (``drake_us.geometry.from_drake_transform``'s values, in one array)."""
+    return np.array(_pose_list(X_AB))
+
+
+def _pose_list(X_AB: RigidTransform) -> list[float]:
+    """``pose_vector`` as a list: ``quat_canonical``'s sign rule on Drake's quaternion (the
+    first component with |v| > 1e-15 made positive, then w ≥ 0), in Python floats."""
+    q = X_AB.rotation().ToQuaternion().wxyz().tolist()
+    if not math.isfinite(q[0] + q[1] + q[2] + q[3]):
+        raise GeometryError("quaternion: contains NaN or inf")
+    for v in q:
+        if abs(v) > 1e-15:
+            if v < 0:
+                q = [-c for c in q]
+            q[0] = abs(q[0])
+            break
+    return q + X_AB.translation().tolist()
 
 
 class RelativeFramePose(LeafSystem):
@@ -41,4 +58,4 @@ class RelativeFramePose(LeafSystem):
         return X_WF.InvertAndCompose(X_WG)
 
     def _calc(self, context, output: BasicVector) -> None:
-        output.SetFromVector(pose_vector(self.calc_X_FG(context)))
+        output.SetFromVector(_pose_list(self.calc_X_FG(context)))
