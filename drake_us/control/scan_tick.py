@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from pydrake.math import RigidTransform
 
+from drake_us.control import kernels
 from drake_us.control.config import ScanControllerConfig
 from drake_us.control.mpc import HybridForceOrientationMpc
 from drake_us.control.supervisor import (
@@ -36,7 +37,7 @@ from drake_us.control.supervisor import (
     supervisor_step,
 )
 from drake_us.control.targets import STATE_SIZE as FILTER_SIZE
-from drake_us.control.targets import filter_state, target_filter_step
+from drake_us.control.targets import filter_state
 from drake_us.geometry import matrix_to_quat, quat_canonical, quat_normalize
 
 #: Entries of the ``diagnostics`` output.
@@ -124,6 +125,11 @@ class ScanControllerCore:
         self._q0 = q0
         self.q_SP_start = _IDENTITY.copy() if q_SP_start is None else quat_canonical(
             quat_normalize(np.asarray(q_SP_start, dtype=np.float64).reshape(4)))
+        tf = c.target_filter
+        self._filter_gains = (  # targets.target_filter_step's, for one period
+            1.0 - math.exp(-c.period_s / tf.orientation_time_constant),
+            tf.max_orientation_rate * c.period_s,
+            1.0 - math.exp(-c.period_s / tf.force_time_constant), tf.max_force_rate * c.period_s)
         # where the target filter waits outside SCAN: the ALIGN target
         self._filter_align = filter_state(self.q_SP_start, c.supervisor.align_force)
 
@@ -164,9 +170,12 @@ class ScanControllerCore:
         if inp.stop and not state.stop_requested:
             state = replace(state, stop_requested=True)
         filt = x[sl["filter"]]
-        filt_next = target_filter_step(filt, tq, tfz, c.period_s, c.target_filter)
         tq2 = float(tq @ tq) if tq.shape == (4,) else float("nan")
         policy_ok = math.isfinite(tq2) and math.isfinite(tfz) and tq2 > 1e-18
+        # targets.target_filter_step's kernel with its constants for this period (a valid
+        # target is what that function checks before calling it; an invalid one is not used)
+        filt_next = kernels.target_filter_step(filt, tq, tfz, *self._filter_gains) \
+            if policy_ok else filt
         lead = c.force_lead_s * (filt_next[4] - filt[4]) / c.period_s
         sup_in = SupervisorInputs(
             t=inp.t, wrench_T=np.asarray(inp.wrench_T, dtype=np.float64),

@@ -329,6 +329,12 @@ def _command(
     state: SupervisorState, inp: SupervisorInputs, cfg: SupervisorConfig
 ) -> ControlCommand:
     ph = state.phase
+    if ph == Phase.SCAN and _finite(inp.policy_quat) and _finite(inp.policy_fz) and (
+        _norm(inp.policy_quat) > 1e-9
+    ):
+        q = unit_canonical(np.asarray(inp.policy_quat, dtype=np.float64).reshape(4))
+        fz = min(max(float(inp.policy_fz), cfg.contact_force), cfg.force_limit - cfg.force_margin)
+        return ControlCommand(ph, state.fault, q, fz, None)
     hold_q = np.array(state.hold_quat)
     if ph == Phase.APPROACH:
         fz = float(_as_vector(inp.wrench_T)[2])
@@ -340,14 +346,9 @@ def _command(
     if ph == Phase.ALIGN:
         return ControlCommand(ph, state.fault, hold_q, cfg.align_force, None)
     if ph == Phase.SCAN:
-        if not (_finite(inp.policy_quat) and _finite(inp.policy_fz)) or not (
-            _norm(inp.policy_quat) > 1e-9
-        ):
-            # Only on the ALIGN -> SCAN tick (later ticks fault first): keep aligning.
-            return ControlCommand(ph, state.fault, hold_q, cfg.align_force, None)
-        q = unit_canonical(np.asarray(inp.policy_quat, dtype=np.float64).reshape(4))
-        fz = min(max(float(inp.policy_fz), cfg.contact_force), cfg.force_limit - cfg.force_margin)
-        return ControlCommand(ph, state.fault, q, fz, None)
+        # An invalid policy target (SCAN's valid one returned above): only on the ALIGN -> SCAN
+        # tick (later ticks fault first): keep aligning.
+        return ControlCommand(ph, state.fault, hold_q, cfg.align_force, None)
     if ph == Phase.RETRACT:
         return ControlCommand(ph, state.fault, hold_q, 0.0, -cfg.retract_speed)
     return ControlCommand(ph, state.fault, hold_q, 0.0, 0.0)  # HOLD, DONE
