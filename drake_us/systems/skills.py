@@ -43,7 +43,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from pydrake.systems.sensors import ImageGrey8U
 
 from drake_us.geometry import quat_canonical
-from drake_us.skills.targets import TARGETS, compose_target
+from drake_us.skills.targets import COMPOSED, TARGETS, compose_target
 
 IMAGE_SIZE = 224
 W_DIM = 10
@@ -160,7 +160,7 @@ class SkillPolicySystem(LeafSystem):
             raise ValueError(f"SkillPolicySystem: target {target!r}: choose from "
                              f"{', '.join(TARGETS)}")
         self.target = target
-        self.relative = target == "relative"
+        self.relative = target in COMPOSED  # composed with the measured pose
         self._policy = policy
         self.dim = int(policy.v_dim_)
         self.conditioned = bool(getattr(policy, "condition_on_state", False))
@@ -168,9 +168,6 @@ class SkillPolicySystem(LeafSystem):
         self.step_times_s: list[float] = []
         w0 = np.array([1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0]) if initial_w is None else \
             np.asarray(initial_w, dtype=np.float64).reshape(W_DIM)
-        if self.relative and self.conditioned:
-            raise ValueError("SkillPolicySystem: a relative target and a state-conditioned "
-                             "policy are exclusive")
         w_pred0 = np.array([1.0, 0, 0, 0, *w0[4:]]) if self.relative else w0
         x0 = np.concatenate([w0, [0.0, np.nan, -1.0, np.nan, 0.0, 0.0], w_pred0])
         self._feature = self.DeclareVectorInputPort("feature", self.dim)
