@@ -12,7 +12,7 @@ the phase and the command (``supervisor_step``), and the MPC solves one QP for t
 and feed-forward torque (``HybridForceOrientationMpc``). SI units; quaternions (w, x, y, z);
 wrench (fx fy fz tx ty tz) applied by the probe to the patient, in T.
 
-State vector slices (``layout``): ``sup`` supervisor (10), ``filter`` target filter (5), ``mpc``
+State vector slices (``layout``): ``sup`` supervisor (12), ``filter`` target filter (5), ``mpc``
 the MPC's state, ``q_cmd`` (n, rad), ``tau`` (n, N·m), ``tq`` (4) and ``tfz`` (1, N) the targets
 the MPC tracked, ``pose`` (7) commanded pose in S (target orientation at the commanded face
 position), ``diag`` (``DIAGNOSTICS``).
@@ -26,6 +26,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from pydrake.math import RigidTransform
 
+from drake_us.control import kernels
 from drake_us.control.config import ScanControllerConfig
 from drake_us.control.mpc import HybridForceOrientationMpc
 from drake_us.control.supervisor import (
@@ -36,7 +37,7 @@ from drake_us.control.supervisor import (
     supervisor_step,
 )
 from drake_us.control.targets import STATE_SIZE as FILTER_SIZE
-from drake_us.control.targets import filter_state, target_filter_step
+from drake_us.control.targets import filter_state
 from drake_us.geometry import matrix_to_quat, quat_canonical, quat_normalize
 
 #: Entries of the ``diagnostics`` output.
@@ -124,13 +125,20 @@ class ScanControllerCore:
         self._q0 = q0
         self.q_SP_start = _IDENTITY.copy() if q_SP_start is None else quat_canonical(
             quat_normalize(np.asarray(q_SP_start, dtype=np.float64).reshape(4)))
+        tf = c.target_filter
+        self._filter_gains = (  # targets.target_filter_step's, for one period
+            1.0 - math.exp(-c.period_s / tf.orientation_time_constant),
+            tf.max_orientation_rate * c.period_s,
+            1.0 - math.exp(-c.period_s / tf.force_time_constant), tf.max_force_rate * c.period_s)
+        # where the target filter waits outside SCAN: the ALIGN target
+        self._filter_align = filter_state(self.q_SP_start, c.supervisor.align_force)
 
     def initial_state(self) -> np.ndarray:
         """The state vector before the first tick (command = ``q_initial``)."""
         sl = self.layout
         x0 = np.zeros(self.size)
         x0[sl["sup"]] = SupervisorState(hold_quat=tuple(self.q_SP_start)).to_vector()
-        x0[sl["filter"]] = filter_state(self.q_SP_start, self.config.supervisor.align_force)
+        x0[sl["filter"]] = self._filter_align
         self.mpc.reset()
         x0[sl["mpc"]] = self.mpc.get_state()
         x0[sl["q_cmd"]] = self._q0
@@ -162,9 +170,12 @@ class ScanControllerCore:
         if inp.stop and not state.stop_requested:
             state = replace(state, stop_requested=True)
         filt = x[sl["filter"]]
-        filt_next = target_filter_step(filt, tq, tfz, c.period_s, c.target_filter)
         tq2 = float(tq @ tq) if tq.shape == (4,) else float("nan")
         policy_ok = math.isfinite(tq2) and math.isfinite(tfz) and tq2 > 1e-18
+        # targets.target_filter_step's kernel with its constants for this period (a valid
+        # target is what that function checks before calling it; an invalid one is not used)
+        filt_next = kernels.target_filter_step(filt, tq, tfz, *self._filter_gains) \
+            if policy_ok else filt
         lead = c.force_lead_s * (filt_next[4] - filt[4]) / c.period_s
         sup_in = SupervisorInputs(
             t=inp.t, wrench_T=np.asarray(inp.wrench_T, dtype=np.float64),
@@ -179,7 +190,7 @@ class ScanControllerCore:
             x[sl["filter"]] = filt_next
         elif state.phase != Phase.SCAN:
             # Outside SCAN the filter waits at the ALIGN target, where SCAN starts from.
-            x[sl["filter"]] = filter_state(self.q_SP_start, sup.align_force)
+            x[sl["filter"]] = self._filter_align
 
         self.mpc.set_state(x[sl["mpc"]])
         q_cmd, tau, diag = self.mpc.step(
@@ -196,8 +207,9 @@ class ScanControllerCore:
             # report the smoothed target, clipped as the supervisor clips
             x[sl["tfz"]] = min(max(float(filt_next[4]), sup.contact_force),
                                sup.force_limit - sup.force_margin)
-        p_cmd = self.mpc.probe_pose_S(q_cmd).translation()
-        x[sl["pose"]] = np.concatenate([cmd.q_SP_target, p_cmd])
+        pose = sl["pose"].start
+        x[pose : pose + 4] = cmd.q_SP_target
+        x[pose + 4 : pose + 7] = self.mpc.probe_pose_S(q_cmd).translation()
         x[sl["diag"]] = [
             STATUS_CODES.get(diag.status, 3), diag.solve_time_s, diag.solve_cpu_time_s,
             diag.iterations, diag.fz_measured, diag.fz_target_used,
