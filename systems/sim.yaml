@@ -88,9 +88,10 @@ controller:
     max_orientation_rate: 0.25
     force_time_constant: 0.4
     max_force_rate: 2.0
-# The learned skill (drake_us/systems/config.py). model "": the shipped default model.
+# The learned skill (drake_us/systems/config.py): the shipped examination skill (the best on the
+# examination benchmark, docs/examination.md); "default" (or "") is the paper's image-only GMM.
 skill:
-  model: ""
+  model: examination
   encoder_offset_s: 0.002
   policy_offset_s: 0.004
   torch_threads: 1

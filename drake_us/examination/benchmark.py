@@ -206,7 +206,8 @@ def check_policies(policies: Sequence[str], where: str = "--policies",
         named = [f"{b}:{n}" for b in MODEL_POLICIES for n in models]
         raise BenchmarkError(f"{where}: unknown policy {', '.join(map(repr, bad)) or '(none)'}; "
                              f"choose from {', '.join([*POLICIES, *named])}"
-                             + ("" if models else " (skill:NAME needs --models NAME=DIR)"))
+                             + (" (skill:NAME needs --models NAME=DIR)"
+                                if any(":" in b for b in bad) else ""))
     if len(set(out)) != len(out):
         raise BenchmarkError(f"{where}: a policy is named twice ({', '.join(out)})")
     return out
