@@ -46,3 +46,11 @@ def test_the_benchmark_runs_the_paper_skill_and_the_examination_skill_side_by_si
     assert EXAMINATION_POLICY in by_policy and "skill" in by_policy
     assert by_policy["skill"].model_dir == str(default_model_dir())
     assert by_policy[EXAMINATION_POLICY].model_dir == str(examination_model_dir())
+
+
+def test_mc_of_a_model_without_an_mc_baseline_is_refused_when_planning():
+    from drake_us.examination.benchmark import BenchmarkError, make_plan
+
+    with pytest.raises(BenchmarkError, match="choose from .*skill:examination") as e:
+        make_plan("tiny", policies=["mc:examination"])
+    assert "mc:examination" not in str(e.value).split("choose from")[1]

@@ -191,7 +191,7 @@ def base_policy(policy: str) -> str:
 def check_policies(policies: Sequence[str], where: str = "--policies",
                    models: dict[str, str] | None = None) -> tuple[str, ...]:
     """The policy names, checked: ``POLICIES``, or ``skill:NAME`` / ``mc:NAME`` for a name of
-    ``models``."""
+    ``models`` (``mc:NAME`` only for a model with an MC baseline, ``mc.npz``)."""
     out = tuple(p.strip() for p in policies if p.strip())
     models = models or {}
 
@@ -199,11 +199,12 @@ def check_policies(policies: Sequence[str], where: str = "--policies",
         if ":" not in p:
             return p in POLICIES
         base, name = p.split(":", 1)
-        return base in MODEL_POLICIES and name in models
+        return base in MODEL_POLICIES and name in models and (
+            base != "mc" or (Path(models[name]) / "mc.npz").is_file())
 
     bad = [p for p in out if not ok(p)]
     if bad or not out:
-        named = [f"{b}:{n}" for b in MODEL_POLICIES for n in models]
+        named = [f"{b}:{n}" for b in MODEL_POLICIES for n in models if ok(f"{b}:{n}")]
         raise BenchmarkError(f"{where}: unknown policy {', '.join(map(repr, bad)) or '(none)'}; "
                              f"choose from {', '.join([*POLICIES, *named])}"
                              + (" (skill:NAME needs --models NAME=DIR)"
