@@ -22,7 +22,7 @@ import hashlib
 import json
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +56,9 @@ class TaskModels:
     reused: bool
     train_seconds: float
     train_frames: int
+    # Wall seconds of each training stage (``load``, ``mae``, ``features``, ``gmm``, ``mc``,
+    # ``nodes`` (the cached training nodes' features), ``state_gmm``); empty for an older cache.
+    train_stage_seconds: dict[str, float] = field(default_factory=dict)
 
 
 def skills_fingerprint() -> str:
@@ -141,7 +144,8 @@ def get_task_models(data: str | Path, task: str, models_dir: str | Path, train: 
             meta = json.loads((d / "key.json").read_text())
             return TaskModels(skill, state, nv, nw, key, True,
                               float(meta.get("train_seconds", 0.0)),
-                              int(meta.get("train_frames", 0)))
+                              int(meta.get("train_frames", 0)),
+                              dict(meta.get("train_stage_seconds", {})))
         except (ModelLoadError, OSError, ValueError, KeyError) as e:
             if log:
                 log(f"cached models of {task} unusable ({e}); retraining")
@@ -150,6 +154,7 @@ def get_task_models(data: str | Path, task: str, models_dir: str | Path, train: 
     d.mkdir(parents=True)
     t0 = time.perf_counter()
     arr = load_split_arrays(data, task, "train")
+    stages = {"load": time.perf_counter() - t0}
     mc_kw = {"epochs": train.mc_epochs, "hidden": train.mc_hidden,
              "objective": train.mc_objective}
     skill = fit_skill_model(
@@ -162,23 +167,36 @@ def get_task_models(data: str | Path, task: str, models_dir: str | Path, train: 
         metadata={"split": task, "evaluation_cache_key": key,
                   "train_demos": [list(k) for k in sp.train]})
     assert skill is not None  # single process: rank 0
+    rep = skill.metadata.get("training", {})
+    for name, part in (("mae", "mae"), ("features", "features"), ("gmm", "policy"),
+                       ("mc", "mc")):
+        if isinstance(rep.get(part), dict) and "seconds" in rep[part]:
+            stages[name] = float(rep[part]["seconds"])
+    t = time.perf_counter()
     V = skill.features(arr.images)
+    stages["nodes"] = time.perf_counter() - t
     state = None
     if state_variant:
+        t = time.perf_counter()
         Vt, Wt, Wn = make_transitions(V, arr.w, arr.episode)
         g = evenly_spaced(Vt.shape[0], train.gmm_max_nodes)
         Vt, Wt, Wn = Vt[g], Wt[g], Wn[g]
         state = GmmSkillPolicy(n_components=train.state_components, n_init=train.n_init,
                                reg_covar=train.reg_covar, condition_on_state=True,
                                seed=train.mae_train.seed).fit(Vt, Wt, Wn)
+        stages["state_gmm"] = time.perf_counter() - t
     nv, nw = V, canonical_w(arr.w)
     seconds = time.perf_counter() - t0
+    if log:
+        log(f"{task}: trained in {seconds:.0f} s ("
+            + ", ".join(f"{k} {v:.0f} s" for k, v in stages.items()) + ")")
     skill.save(d / "skill")
     if state is not None:
         _save_state_policy(state, d / "state_policy")
     np.savez(d / "nodes.npz", v=nv, w=nw)
     (d / "key.json").write_text(json.dumps(
         {"key": key, "train_seconds": seconds, "train_frames": int(arr.w.shape[0]),
+         "train_stage_seconds": stages,
          "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "desc": desc},
         indent=2, sort_keys=True, default=str) + "\n")
-    return TaskModels(skill, state, nv, nw, key, False, seconds, int(arr.w.shape[0]))
+    return TaskModels(skill, state, nv, nw, key, False, seconds, int(arr.w.shape[0]), stages)

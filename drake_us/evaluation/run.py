@@ -116,8 +116,10 @@ def run_evaluation(data: str | Path, tasks: Sequence[str], out: str | Path,
         write_task(out / task, res, meta)
         results.append(res)
         log(f"{task}: {res.info['test_frames']} test frames, "
-            f"{'reused' if models.reused else 'trained'} models, "
-            f"{res.info['evaluate_seconds']:.0f} s -> {out / task}")
+            f"{'reused' if models.reused else 'trained'} models, measured in "
+            f"{res.info['evaluate_seconds']:.0f} s ("
+            + ", ".join(f"{k} {v:.0f} s" for k, v in res.info["stage_seconds"].items())
+            + f") -> {out / task}")
     meta["finished_utc"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     write_summary(out, results, meta)
     (out / "run.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
