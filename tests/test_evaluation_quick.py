@@ -113,6 +113,7 @@ def test_cached_models_are_reused_and_give_the_same_errors(quick_run):
     assert all(v >= 0 for v in st.values())
     assert sum(st.values()) <= before["info"]["train_seconds"] * 1.001
     assert after["info"]["train_stage_seconds"] == st
+    assert {"knn", "mc", "gmm", "state", "timing", "tsne"} <= set(before["info"]["stage_seconds"])
     b = {r["key"]: r for r in before["rows"]}
     for r in after["rows"]:
         assert r["pose"]["mean"] == pytest.approx(b[r["key"]]["pose"]["mean"], rel=1e-9)
@@ -145,3 +146,27 @@ def test_evaluate_without_out_writes_to_runs_evaluate_and_says_so(quick_run, tmp
     assert (out / "inter-bmi" / "table.md").is_file() and (out / "summary.md").is_file()
     assert _rows(out, "inter-bmi")["info"]["models_reused"]  # the cache given by --models
     assert not (tmp_path / "docs").exists()
+
+
+def test_a_run_stopped_part_way_leaves_the_summary_of_the_tasks_it_finished(
+        quick_run, tmp_path, monkeypatch):
+    import drake_us.evaluation.run as run_mod
+
+    real = run_mod.evaluate_task
+
+    def stop_at_inter_bmi(data, task, *a, **kw):
+        if task == "inter-bmi":
+            raise KeyboardInterrupt  # what stopping a long run looks like
+        return real(data, task, *a, **kw)
+
+    monkeypatch.setattr(run_mod, "evaluate_task", stop_at_inter_bmi)
+    out = tmp_path / "out"
+    rc = main(["evaluate", "--quick", "--data", str(quick_run / "quick.h5"), "--models",
+               str(quick_run / "models"), "--tasks", "intra-patient,inter-bmi", "--out",
+               str(out), "--tsne-nodes", "0", "--no-progress"])
+    assert rc == 130  # the CLI's answer to an interrupt
+    run = json.loads((out / "run.json").read_text())
+    assert run["tasks"] == ["intra-patient", "inter-bmi"]
+    assert run["tasks_done"] == ["intra-patient"]
+    assert json.loads((out / "summary.json").read_text())["tasks"] == ["intra-patient"]
+    assert not (out / "inter-bmi").exists()

@@ -90,7 +90,7 @@ def run_evaluation(data: str | Path, tasks: Sequence[str], out: str | Path,
     log(f"drake-us evaluate: outputs -> {out}, model cache -> {models_dir}")
     started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     meta = {"command": command, "data": str(data), "data_identity": ident,
-            "machine": machine_description(), "started_utc": started,
+            "machine": machine_description(), "started_utc": started, "tasks": tasks,
             "torch_threads": _torch_threads(), "train": train.to_dict(),
             "measure": measure.to_dict()}
     out.mkdir(parents=True, exist_ok=True)
@@ -109,10 +109,12 @@ def run_evaluation(data: str | Path, tasks: Sequence[str], out: str | Path,
         (out / task).mkdir(parents=True, exist_ok=True)
         if measure.tsne_nodes > 0:
             bar.set_postfix(task=task, stage="t-SNE")
+            t_tsne = time.perf_counter()
             res.info["tsne"] = tsne_picture(out / task / "tsne.png", models.nodes_v,
                                             models.nodes_w, models.skill.policy,
                                             measure.tsne_nodes, measure.seed, task,
                                             measure.tsne_iter)
+            res.info["stage_seconds"]["tsne"] = time.perf_counter() - t_tsne
         write_task(out / task, res, meta)
         results.append(res)
         log(f"{task}: {res.info['test_frames']} test frames, "
@@ -120,9 +122,12 @@ def run_evaluation(data: str | Path, tasks: Sequence[str], out: str | Path,
             f"{res.info['evaluate_seconds']:.0f} s ("
             + ", ".join(f"{k} {v:.0f} s" for k, v in res.info["stage_seconds"].items())
             + f") -> {out / task}")
-    meta["finished_utc"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
-    write_summary(out, results, meta)
-    (out / "run.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
+        # The summary and run.json after every task: a run stopped part-way leaves a summary
+        # of exactly the tasks it finished (run.json: tasks_done beside the tasks asked for).
+        meta["tasks_done"] = [r.task for r in results]
+        meta["finished_utc"] = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+        write_summary(out, results, meta)
+        (out / "run.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
     return results
 
 
