@@ -197,6 +197,25 @@ def test_state_conditioned_variant():
     assert pol.geometry_.dim == 60
 
 
+def test_state_conditioned_on_the_orientation_only_does_not_copy_the_measured_force():
+    V, W, ep = _data(1500)
+    Vt, Wt, Wn = make_transitions(V, W, ep)
+    full = GmmSkillPolicy(n_components=6, n_init=1, condition_on_state=True).fit(Vt, Wt, Wn)
+    ori = GmmSkillPolicy(n_components=6, n_init=1, condition_on_state=True,
+                         state_part="orientation").fit(Vt, Wt, Wn)
+    assert ori.geometry_.dim == V.shape[1] + 4 + 10 and ori.state_dim == 4
+    low, high = Wt[:200].copy(), Wt[:200].copy()
+    low[:, 4:] -= 3.0  # the same images and orientations, another measured wrench
+    high[:, 4:] += 3.0
+    gap = lambda pol: np.abs(pol.predict(Vt[:200], high).w_gmr[:, 4:7]  # noqa: E731
+                             - pol.predict(Vt[:200], low).w_gmr[:, 4:7]).mean()
+    assert gap(full) > 0.5 and gap(ori) < 1e-9  # the full state's force follows the measured one
+    back = GmmSkillPolicy.from_arrays(ori.settings(), ori.get_params_arrays())
+    np.testing.assert_allclose(back.predict(Vt[:5], Wt[:5]).w, ori.predict(Vt[:5], Wt[:5]).w)
+    with pytest.raises(PolicyError, match="state_part"):
+        GmmSkillPolicy(condition_on_state=True, state_part="force").fit(Vt, Wt, Wn)
+
+
 def test_bic_scan_values():
     V, W, _ = _data(800)
     bic = bic_scan(V, W, ks=(1, 3), n_init=1)

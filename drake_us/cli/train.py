@@ -89,6 +89,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--reading", choices=("mass", "literal"), default="mass")
     g.add_argument("--condition-on-state", action="store_true",
                    help="the paper's (v_t, w_t) -> w_{t+1} variant")
+    g.add_argument("--state-part", choices=("w", "orientation"), default="w",
+                   help="what of w_t a state-conditioned policy reads: w (orientation and "
+                        "wrench; default) or orientation (so its force does not follow the "
+                        "measured one)")
     g.add_argument("--target", choices=TARGETS, default="absolute",
                    help="what the policy predicts: absolute (the paper's w: orientation and "
                         "wrench now; default) or relative (the rotation over --horizon s in "
@@ -150,6 +154,8 @@ def run(args: argparse.Namespace) -> int:
                             (args.m_sigma, "--m-sigma", 10.0)):
         if value is not None:  # None: the recipe's value
             check_range(value, flag, 0.0, hi, lo_open=True, error=CliError)
+    if args.state_part != "w" and not args.condition_on_state:
+        raise CliError("--state-part applies with --condition-on-state only")
     if args.target != "relative" and args.horizon is not None:
         raise CliError("--horizon applies to --target relative only")
     horizon = (1.0 if args.horizon is None else args.horizon) \
@@ -230,7 +236,8 @@ def run(args: argparse.Namespace) -> int:
             policy_kwargs={"n_components": args.components, "n_init": args.n_init,
                            "reg_covar": args.reg_covar, "m_sigma": args.m_sigma,
                            "reading": args.reading,
-                           "condition_on_state": args.condition_on_state},
+                           "condition_on_state": args.condition_on_state,
+                           "state_part": args.state_part},
             mc_kwargs={"epochs": args.mc_epochs, "n_candidates": args.mc_candidates,
                        "objective": args.mc_objective,
                        "hidden": args.mc_hidden or recipe.MC_HIDDEN},

@@ -42,6 +42,8 @@ from drake_us.skills.gmr import (
 
 W_DIM = 10  # (qw, qx, qy, qz, fx, fy, fz, tx, ty, tz)
 READINGS = ("literal", "mass")
+#: What of ``w_t`` a state-conditioned policy reads (``GmmSkillPolicy.state_part``).
+STATE_PARTS = ("w", "orientation")
 
 
 class PolicyError(ValueError):
@@ -192,13 +194,16 @@ class GmmSkillPolicy:
         m_sigma: default m of the evaluation step (1, 2 or 3 in the paper).
         reading: default m-sigma reading, ``mass`` or ``literal`` (docs/skills.md says why).
         condition_on_state: the ``(v_t, w_t) -> w_{t+1}`` variant.
+        state_part: what of ``w_t`` a state-conditioned policy reads: ``w`` (all 10: orientation
+            and wrench) or ``orientation`` (the quaternion only, so the force it predicts does
+            not follow the measured one).
         seed: random state of the fit.
     """
 
     def __init__(self, n_components: int = 16, reg_covar: float = 1e-3, n_init: int = 3,
                  max_iter: int = 300, tol: float = 1e-3, init_params: str = "kmeans",
                  m_sigma: float = 3.0, reading: str = "mass", condition_on_state: bool = False,
-                 seed: int = 0) -> None:
+                 seed: int = 0, state_part: str = "w") -> None:
         self.n_components = n_components
         self.reg_covar = reg_covar
         self.n_init = n_init
@@ -209,7 +214,18 @@ class GmmSkillPolicy:
         self.reading = reading
         self.condition_on_state = condition_on_state
         self.seed = seed
+        self.state_part = state_part
         self._fitted = False
+
+    @property
+    def state_dim(self) -> int:
+        """Columns of ``w_t`` a state-conditioned policy reads (0 when not conditioned)."""
+        if not self.condition_on_state:
+            return 0
+        if self.state_part not in STATE_PARTS:
+            raise PolicyError(f"state_part {self.state_part!r}: choose from "
+                              f"{', '.join(STATE_PARTS)}")
+        return 4 if self.state_part == "orientation" else W_DIM
 
     # ------------------------------------------------------------------ fitting
     def _nodes(self, V: ArrayLike, W: ArrayLike, W_next: ArrayLike | None) -> FloatArray:
@@ -218,7 +234,7 @@ class GmmSkillPolicy:
         W = canonical_w(_as_matrix(W, W_DIM, "W (quaternion + wrench)"))
         if W.shape[0] != V.shape[0]:
             raise PolicyError(f"V has {V.shape[0]} rows but W has {W.shape[0]}")
-        parts = [V, W]
+        parts = [V, W[:, :self.state_dim]] if self.condition_on_state else [V, W]
         if self.condition_on_state:
             if W_next is None:
                 raise PolicyError("condition_on_state=True: fit needs W_next (w at t+1)")
@@ -253,14 +269,14 @@ class GmmSkillPolicy:
         self.train_log_likelihood_ = float(gm.score(z))
         self.bic_ = float(gm.bic(z))
         self._set_params(mean, scale, gm.weights_, gm.means_, gm.covariances_,
-                         v_dim=nodes.shape[1] - W_DIM * (2 if self.condition_on_state else 1))
+                         v_dim=nodes.shape[1] - W_DIM - self.state_dim)
         return self
 
     def _set_params(self, mean: ArrayLike, scale: ArrayLike, weights: ArrayLike, means: ArrayLike,
                     covariances: ArrayLike, v_dim: int) -> None:
         mean = np.asarray(mean, dtype=np.float64)
         scale = np.asarray(scale, dtype=np.float64)
-        d = v_dim + W_DIM * (2 if self.condition_on_state else 1)
+        d = v_dim + W_DIM + self.state_dim
         if mean.shape != (d,) or scale.shape != (d,):
             raise MixtureError(f"policy: scaler must be [{d}] (v_dim={v_dim}), got "
                                f"{mean.shape} and {scale.shape}")
@@ -290,7 +306,7 @@ class GmmSkillPolicy:
         """Constructor arguments (JSON-able)."""
         return {k: getattr(self, k) for k in (
             "n_components", "reg_covar", "n_init", "max_iter", "tol", "init_params", "m_sigma",
-            "reading", "condition_on_state", "seed")}
+            "reading", "condition_on_state", "seed", "state_part")}
 
     @classmethod
     def from_arrays(cls, settings: dict, arrays: dict[str, np.ndarray]) -> GmmSkillPolicy:
@@ -320,7 +336,7 @@ class GmmSkillPolicy:
             Wp = canonical_w(_as_matrix(W_prev, W_DIM, "W_prev"))
             if Wp.shape[0] != V.shape[0]:
                 raise PolicyError(f"V has {V.shape[0]} rows but W_prev has {Wp.shape[0]}")
-            return np.concatenate([V, Wp], axis=1)
+            return np.concatenate([V, Wp[:, :self.state_dim]], axis=1)
         if W_prev is not None:
             raise PolicyError("W_prev given but condition_on_state=False")
         return V
