@@ -143,7 +143,7 @@ def sample_habits(cfg, rng: np.random.Generator, bmi: float, duration_s: float) 
     centre_T = int(rng.uniform(3, 5) * cfg.rate_hz)
     short_axis = rng.random() < cfg.short_axis_probability
     short_T = int(rng.uniform(8, 14) * cfg.rate_hz)
-    fan_centre_T = int(round(getattr(cfg, "fan_centre_s", 0.0) * cfg.rate_hz))
+    fan_centre_T = int(round(cfg.fan_centre_s * cfg.rate_hz))
     return Habits(align_T=align_T, f_align=f_align, f_max=f_max, f_base=f_base,
                   depth_goal=depth_goal, tremor=tremor, f_tremor=f_tremor, sweep_amp=sweep_amp,
                   sweep_period=sweep_period, yaw_span=yaw_span, yaw_rate=yaw_rate,

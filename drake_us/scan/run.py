@@ -139,8 +139,7 @@ def _check_options(o: ScanOptions) -> None:
                 error=ScanError)
     check_range(o.align_s, "--align", 0.0, 60.0, unit="s", lo_open=True, error=ScanError)
     check_range(o.realtime_rate, "--realtime-rate", 0.0, MAX_REALTIME_RATE, error=ScanError)
-    if o.model_dir is not None and str(o.model_dir) not in SHIPPED_MODELS and not Path(
-            o.model_dir).is_dir():
+    if o.model_dir is not None and not resolve_model_dir(str(o.model_dir)).is_dir():
         raise ScanError(f"--model {o.model_dir}: no such model directory (or shipped model: "
                         f"{', '.join(SHIPPED_MODELS)})")
     if o.policy not in POLICIES:

@@ -152,26 +152,25 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     V = encoder.features(images)
     report["features"] = {"seconds": time.perf_counter() - t1, "fixed_patches": fixed_patches,
                           "std_min": float(V.std(0).min()), "std_max": float(V.std(0).max())}
-    if target == "goal":
-        w_now = w
-        rows, w = goal_targets(w, episode, rate_hz)
-        if rows.size == 0:
-            raise TrainingError("target 'goal': no demonstration holds still for "
-                                f"{MIN_HOLD_S} s (still_hold)")
+    w_now = w  # the frames' own w: the state of a state-conditioned composed target
+    if target in COMPOSED:
+        if target == "goal":
+            rows, w = goal_targets(w, episode, rate_hz)
+            if rows.size == 0:
+                raise TrainingError("target 'goal': no demonstration holds still for "
+                                    f"{MIN_HOLD_S} s (still_hold)")
+            what = "goal targets (to each demonstration's longest still hold)"
+        else:
+            h = horizon_frames(horizon_s, rate_hz)
+            rows, w = relative_targets(w, episode, h)
+            if rows.size == 0:
+                raise TrainingError(f"target 'relative': no frame has t + {h} frames in its "
+                                    "demonstration (demonstrations too short for the horizon)")
+            report["horizon_frames"] = h
+            what = f"relative targets over {h} frames ({horizon_s} s)"
         V, episode, n, w_now = V[rows], episode[rows], int(rows.size), w_now[rows]
-        report["n_nodes_goal"] = n
-        say(f"goal targets (to each demonstration's longest still hold): {n} nodes")
-    if target == "relative":
-        h = horizon_frames(horizon_s, rate_hz)
-        w_now = w
-        rows, w = relative_targets(w, episode, h)
-        if rows.size == 0:
-            raise TrainingError(f"target 'relative': no frame has t + {h} frames in its "
-                                "demonstration (demonstrations too short for the horizon)")
-        V, episode, n, w_now = V[rows], episode[rows], int(rows.size), w_now[rows]
-        report["horizon_frames"] = h
-        report["n_nodes_relative"] = n
-        say(f"relative targets over {h} frames ({horizon_s} s): {n} nodes")
+        report[f"n_nodes_{target}"] = n
+        say(f"{what}: {n} nodes")
     t2 = time.perf_counter()
     policy = GmmSkillPolicy(**policy_kwargs)
     say(f"GMM: K={policy.n_components}, n_init={policy.n_init}, {n} nodes")
