@@ -61,6 +61,11 @@ VARIANTS: dict[str, dict] = {
                             "train_mask": "fixed"},
     "aux10_postnorm_fixed": {"feature": "postnorm", "aux_weight": 10.0, "augment": 0.0,
                              "train_mask": "fixed"},
+    # a learned linear read-out of all 40 normed tokens (40 x 40*D), aux head on top
+    "aux_linear_fixed": {"feature": "linear", "aux_weight": 1.0, "augment": 0.0,
+                         "train_mask": "fixed"},
+    "aux3_linear_fixed": {"feature": "linear", "aux_weight": 3.0, "augment": 0.0,
+                          "train_mask": "fixed"},
     "aux3_postnorm": {"feature": "postnorm", "aux_weight": 3.0, "augment": 0.0,
                       "train_mask": "random"},
     # raw-pixel reconstruction targets (norm_pix_loss off): the per-patch mean intensity, which

@@ -109,7 +109,7 @@ def test_cached_models_are_reused_and_give_the_same_errors(quick_run):
     assert after["info"]["model_key"] == before["info"]["model_key"]
     # Every training stage timed, within the total, and carried over by the cache.
     st = before["info"]["train_stage_seconds"]
-    assert set(st) == {"load", "mae", "features", "gmm", "mc", "nodes", "state_gmm"}
+    assert set(st) == {"load", "mae", "features", "gmm", "mc", "state_gmm"}
     assert all(v >= 0 for v in st.values())
     assert sum(st.values()) <= before["info"]["train_seconds"] * 1.001
     assert after["info"]["train_stage_seconds"] == st

@@ -31,7 +31,8 @@ def _encoder(feature: str, seed: int = 0) -> MaeEncoder:
     return MaeEncoder(model, select_fixed_indices(imgs, method="random", seed=seed))
 
 
-@pytest.mark.parametrize("feature", ["prenorm", "postnorm", "readout", "decoder_embed"])
+@pytest.mark.parametrize("feature", ["prenorm", "postnorm", "readout", "decoder_embed",
+                                     "linear"])
 def test_numpy_encoder_equals_the_torch_encoder(feature, tmp_path):
     enc = _encoder(feature)
     fast = NumpyMaeEncoder.from_encoder(enc)

@@ -79,8 +79,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--width", type=int, default=None, help="MAE encoder width")
     g.add_argument("--depth", type=int, default=None, help="MAE encoder blocks")
     g.add_argument("--feature", default=None,
-                   help="where the 40-D channel sum is taken: readout, prenorm, postnorm, "
-                        "decoder_embed")
+                   help="how the 40-D feature is read from the tokens: readout, prenorm, "
+                        "postnorm, decoder_embed (channel sums), linear (one learned linear "
+                        "map of all 40 normed tokens)")
     g.add_argument("--aux-weight", type=float, default=None,
                    help="weight of the auxiliary w head while training the MAE (0: pure MAE)")
     g.add_argument("--train-mask", default=None,

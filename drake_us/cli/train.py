@@ -61,8 +61,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--decoder-width", type=int, default=None)
     g.add_argument("--decoder-depth", type=int, default=None)
     g.add_argument("--feature", default=None,
-                   help="where the 40-D channel sum is taken: readout, prenorm, postnorm, "
-                        "decoder_embed")
+                   help="how the 40-D feature is read from the tokens: readout, prenorm, "
+                        "postnorm, decoder_embed (channel sums), linear (one learned linear "
+                        "map of all 40 normed tokens)")
     g.add_argument("--aux-weight", type=float, default=None,
                    help="weight of the auxiliary w head (0: pure MAE)")
     g.add_argument("--train-mask", default=None,

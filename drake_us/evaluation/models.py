@@ -57,7 +57,8 @@ class TaskModels:
     train_seconds: float
     train_frames: int
     # Wall seconds of each training stage (``load``, ``mae``, ``features``, ``gmm``, ``mc``,
-    # ``nodes`` (the cached training nodes' features), ``state_gmm``); empty for an older cache.
+    # ``state_gmm``; an older cache also has ``nodes``, a second encoding of the training frames);
+    # empty for an older cache.
     train_stage_seconds: dict[str, float] = field(default_factory=dict)
 
 
@@ -157,8 +158,10 @@ def get_task_models(data: str | Path, task: str, models_dir: str | Path, train: 
     stages = {"load": time.perf_counter() - t0}
     mc_kw = {"epochs": train.mc_epochs, "hidden": train.mc_hidden,
              "objective": train.mc_objective}
+    feats: dict[str, Any] = {}
     skill = fit_skill_model(
         arr.images, arr.w, arr.episode, mae_config=train.mae, mae_train=train.mae_train,
+        features_out=feats,
         policy_kwargs={"n_components": train.components, "n_init": train.n_init,
                        "reg_covar": train.reg_covar},
         mc_kwargs=mc_kw, train_mc=True, mae_max_images=train.mae_max_images, bic_ks=(),
@@ -172,9 +175,7 @@ def get_task_models(data: str | Path, task: str, models_dir: str | Path, train: 
                        ("mc", "mc")):
         if isinstance(rep.get(part), dict) and "seconds" in rep[part]:
             stages[name] = float(rep[part]["seconds"])
-    t = time.perf_counter()
-    V = skill.features(arr.images)
-    stages["nodes"] = time.perf_counter() - t
+    V = feats["v"]  # the features the GMM was fitted on: every training frame's, once
     state = None
     if state_variant:
         t = time.perf_counter()

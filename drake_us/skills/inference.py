@@ -124,7 +124,10 @@ class NumpyMaeEncoder:
                                                   (d,), (d,), (d,), (d, hidden), (hidden,),
                                                   (hidden, d), (d,)]):
                 shapes[f"block{i}.{name}"] = shape
-        if config.feature != "prenorm":
+        if config.feature == "linear":  # one (n*d -> n) map over all normed tokens
+            shapes.update({"readout.g": (d,), "readout.b": (d,), "readout.u": (n * d, n),
+                           "readout.c": (n,)})
+        elif config.feature != "prenorm":
             shapes.update({"readout.g": (d,), "readout.b": (d,), "readout.u": (d,),
                            "readout.c": (1,)})
         expected = set(shapes) | {"fixed_patch_indices"}
@@ -164,8 +167,9 @@ class NumpyMaeEncoder:
                 arrays[f"block{i}.{name}"] = t.numpy()
         if encoder._readout is not None:
             g, b, u, c = encoder._readout
+            c = c.numpy() if hasattr(c, "numpy") else np.array([c], np.float32)
             arrays.update({"readout.g": g.numpy(), "readout.b": b.numpy(),
-                           "readout.u": u.numpy(), "readout.c": np.array([c], np.float32)})
+                           "readout.u": u.numpy(), "readout.c": c})
         out = cls(encoder.model.config, arrays)
         out._torch_encoder = encoder
         return out
@@ -208,6 +212,9 @@ class NumpyMaeEncoder:
             h = _linear(y, w2, bb2) + h
         if self.config.feature == "prenorm":
             return h.sum(-1)
+        if self.config.feature == "linear":
+            y = _layer_norm(h, w["readout.g"], w["readout.b"])
+            return _linear(y.reshape(*y.shape[:-2], n * d), w["readout.u"], w["readout.c"])
         return _linear(_layer_norm(h, w["readout.g"], w["readout.b"]), w["readout.u"]) \
             + w["readout.c"][0]
 

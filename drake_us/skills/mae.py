@@ -18,7 +18,10 @@ a constant; so the sum is taken where it carries information:
 - ``decoder_embed``: the sum of the decoder's learned input projection of the normed tokens,
   i.e. a learned linear read-out that the reconstruction loss trains;
 - ``readout``: a learned linear read-out of each normed token, ``u · LN(h_i) + c``
-  (a weighted channel sum, one ``u`` shared by the 40 tokens).
+  (a weighted channel sum, one ``u`` shared by the 40 tokens);
+- ``linear``: a learned linear read-out of all 40 normed tokens together,
+  ``v = A · [LN(h_1); ...; LN(h_40)] + c`` (``A`` is ``40 x 40·D``): each feature may weigh
+  every token's channels, in the fixed patch order (so it needs the fixed inference set).
 
 **Auxiliary head** (``aux_weight > 0``): the reconstruction alone does not make the 40 values
 carry the probe's pose (measured: docs/skills.md). While training, the 40-D feature of the
@@ -118,6 +121,8 @@ class MaskedAutoencoder(nn.Module):
         self.decoder_pred = nn.Linear(cfg.decoder_dim, PATCH_DIM)
         if cfg.feature == "readout":
             self.readout = nn.Linear(cfg.embed_dim, 1)
+        elif cfg.feature == "linear":
+            self.readout = nn.Linear(cfg.num_kept * cfg.embed_dim, cfg.num_kept)
         if cfg.aux_weight > 0:
             self.aux_head = nn.Linear(cfg.num_kept, W_DIM)  # training only
         self._init_weights()
@@ -151,6 +156,8 @@ class MaskedAutoencoder(nn.Module):
             return self.norm(tokens).sum(-1)
         if mode == "readout":
             return self.readout(self.norm(tokens)).squeeze(-1)
+        if mode == "linear":
+            return self.readout(self.norm(tokens).flatten(-2))
         return self.decoder_embed(self.norm(tokens)).sum(-1)
 
     def features(self, patches: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -280,9 +287,12 @@ class MaeEncoder:
                                  float(m.readout.bias[0]))
             elif cfg.feature == "postnorm":
                 self._readout = (g, bn, torch.ones(cfg.embed_dim), 0.0)
+            elif cfg.feature == "linear":
+                self._readout = (g, bn, m.readout.weight.detach().T.contiguous(),
+                                 m.readout.bias.detach().clone())
             else:
                 self._readout = None
-        self._heads, self._dim = cfg.num_heads, cfg.embed_dim
+        self._heads, self._dim, self._feature = cfg.num_heads, cfg.embed_dim, cfg.feature
 
     def _kept_patches(self, images: NDArray[np.uint8]) -> torch.Tensor:
         b = images.shape[0]
@@ -323,6 +333,9 @@ class MaeEncoder:
                 h = torch.addmm(bb2, F.gelu(torch.addmm(bb1, y, w1)), w2).add_(h)
             if self._readout is None:
                 f = h.sum(-1)
+            elif self._feature == "linear":
+                g, b, a, c = self._readout
+                f = torch.addmv(c, a.T, F.layer_norm(h, (d,), g, b, 1e-6).reshape(-1))
             else:
                 g, b, u, c = self._readout
                 f = F.layer_norm(h, (d,), g, b, 1e-6).mv(u).add_(c)

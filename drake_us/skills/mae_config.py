@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, fields
 
 from drake_us.skills.patches import NUM_KEPT, NUM_PATCHES
 
-FEATURE_MODES = ("readout", "prenorm", "postnorm", "decoder_embed")
+FEATURE_MODES = ("readout", "prenorm", "postnorm", "decoder_embed", "linear")
 TRAIN_MASKS = ("random", "fixed")
 W_DIM = 10  # the auxiliary head's target: quaternion (w, x, y, z) + wrench
 

@@ -92,7 +92,8 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
                     progress: bool = True, device: str = "cpu",
                     metadata: dict[str, Any] | None = None, encoder: MaeEncoder | None = None,
                     target: str = "absolute", horizon_s: float | None = None,
-                    rate_hz: float = 10.0) -> SkillModel | None:
+                    rate_hz: float = 10.0, features_out: dict[str, Any] | None = None
+                    ) -> SkillModel | None:
     """Train MAE, then the GMM policy and the MC baseline on the MAE's features.
 
     ``encoder``: a trained ``MaeEncoder`` (or a loaded model's ``NumpyMaeEncoder``) to reuse
@@ -108,6 +109,8 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     the MC scorer are fitted on (None: every frame). Under ``torchrun`` the MAE
     trains on all ranks; only rank 0 continues and returns the model (others return ``None``).
     ``metadata`` is merged into the model's metadata next to a training report.
+    ``features_out``: a dict that receives ``"v"``, the 40-D features of every given frame (in
+    order), so a caller that needs them (the evaluation's node cache) does not encode twice.
     """
 
     mae_config = mae_config or MaeConfig()
@@ -152,6 +155,8 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
     V = encoder.features(images)
     report["features"] = {"seconds": time.perf_counter() - t1, "fixed_patches": fixed_patches,
                           "std_min": float(V.std(0).min()), "std_max": float(V.std(0).max())}
+    if features_out is not None:
+        features_out["v"] = V
     w_now = w  # the frames' own w: the state of a state-conditioned composed target
     if target in COMPOSED:
         if target == "goal":
