@@ -1,5 +1,7 @@
 """Patch grid, masking, the MAE's 40-D feature, seeded and resumable training."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -267,6 +269,28 @@ def test_postnorm_feature_is_the_degenerate_literal_reading(data):
 
 def test_new_config_fields_are_validated():
     for bad in ({"train_mask": "sometimes"}, {"aux_weight": -1.0}, {"augment": 2.0},
-                {"feature": "sum"}):
+                {"feature": "sum"}, {"aux_pose_weight": 0.0}, {"aux_pose_weight": True}):
         with pytest.raises(MaeConfigError):
             MaeConfig(**{**TINY.to_dict(), **bad})
+
+
+def test_aux_pose_weight_weighs_the_quaternion_against_the_wrench():
+    fixed = torch.arange(40)
+    imgs = torch.randint(0, 256, (3, 224, 224), generator=torch.Generator().manual_seed(0))
+    tgt = torch.randn(3, 10, generator=torch.Generator().manual_seed(1))
+    losses = {}
+    for a in (1.0, 3.0):
+        torch.manual_seed(0)
+        m = MaskedAutoencoder(MaeConfig(**{**TINY.to_dict(), "feature": "linear",
+                                           "aux_weight": 1.0, "train_mask": "fixed",
+                                           "aux_pose_weight": a}))
+        with torch.no_grad():
+            losses[a] = float(m.loss(imgs, torch.Generator().manual_seed(2), tgt, fixed))
+            x = patchify(imgs.float() / 255.0)
+            err = (m.aux_head(m.features(x[:, fixed], fixed)) - tgt).square()
+            m.config = replace(m.config, aux_weight=0.0)  # the reconstruction part alone
+            rec = float(m.loss(imgs, torch.Generator().manual_seed(2), tgt, fixed))
+        wts = torch.tensor([a] * 4 + [1.0] * 6)
+        want = rec + float((err * wts).sum(-1).mean() / wts.sum())
+        assert losses[a] == pytest.approx(want, rel=1e-5)
+    assert losses[1.0] != pytest.approx(losses[3.0], rel=1e-4)

@@ -27,7 +27,8 @@ a constant; so the sum is taken where it carries information:
 carry the probe's pose (measured: docs/skills.md). While training, the 40-D feature of the
 fixed inference patch set also feeds a linear head that predicts the standardised ``w``
 (quaternion + wrench) of the frame, and ``aux_weight`` times its mean squared error is added to
-the reconstruction loss. The head is training-only, like the decoder; the feature is still
+the reconstruction loss (``aux_pose_weight`` weighs the quaternion's entries against the
+wrench's). The head is training-only, like the decoder; the feature is still
 computed from the image alone. ``train_mask``: ``random`` (the paper: 40 random patches per
 image for the reconstruction, the aux feature from a second encoder pass on the fixed set) or
 ``fixed`` (the fixed set for both: one pass). ``augment``: per-image gain jitter ``1 ± a`` of
@@ -234,8 +235,14 @@ class MaskedAutoencoder(nn.Module):
             if cfg.train_mask != "fixed":
                 tokens = self.encode(x[:, fixed], fixed)
             feat = self.channel_sum(tokens)
-            loss = loss + cfg.aux_weight * F.mse_loss(self.aux_head(feat),
-                                                      targets.to(feat.dtype))
+            err = (self.aux_head(feat) - targets.to(feat.dtype)).square()
+            if cfg.aux_pose_weight != 1.0:  # quaternion (first 4) against wrench (last 6)
+                wts = torch.ones(W_DIM, dtype=err.dtype, device=err.device)
+                wts[:4] = cfg.aux_pose_weight
+                aux = (err * wts).sum(-1).mean() / wts.sum()
+            else:
+                aux = err.mean()
+            loss = loss + cfg.aux_weight * aux
         return loss
 
 

@@ -31,6 +31,8 @@ class MaeConfig:
     norm_pix_loss: reconstruct per-patch standardised pixels (MAE paper's better variant).
     feature: where the channel sum is taken, one of ``FEATURE_MODES``.
     aux_weight: weight of the auxiliary w-prediction loss (0: pure MAE, no head).
+    aux_pose_weight: weight of the quaternion's 4 entries against the wrench's 6 inside the
+        auxiliary loss (a weighted mean of the squared errors; 1: the plain MSE).
     train_mask: ``random`` or ``fixed`` visible patches while training (module docstring).
     augment: amplitude ``a`` of the per-image gain jitter while training (0: none).
     """
@@ -46,6 +48,7 @@ class MaeConfig:
     norm_pix_loss: bool = True
     feature: str = "prenorm"
     aux_weight: float = 0.0
+    aux_pose_weight: float = 1.0
     train_mask: str = "random"
     augment: float = 0.0
 
@@ -74,6 +77,10 @@ class MaeConfig:
         if self.train_mask not in TRAIN_MASKS:
             raise MaeConfigError(f"MaeConfig.train_mask: expected one of {TRAIN_MASKS}, got "
                                  f"{self.train_mask!r}")
+        if not isinstance(self.aux_pose_weight, (int, float)) \
+                or isinstance(self.aux_pose_weight, bool) or not 0 < self.aux_pose_weight <= 1e3:
+            raise MaeConfigError(f"MaeConfig.aux_pose_weight: expected 0 < a <= 1000, got "
+                                 f"{self.aux_pose_weight!r}")
         for name, hi in (("aux_weight", 1e3), ("augment", 0.9)):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0 <= v <= hi:
