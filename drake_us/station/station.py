@@ -1,8 +1,9 @@
 """MakeScanStation: the simulated ultrasound scan station as one Drake diagram.
 
 In the style of Drake's hardware-station pattern (``examples/hardware_sim``): a scenario in, a
-diagram with named ports out; the simulated arm is driven by Drake's own ``SimIiwaDriver`` so the
-hardware station can swap in behind the same port names.
+diagram with named ports out; the simulated arm is driven by Drake's ``SimIiwaDriver`` law (built
+from Drake's discrete primitives, ``drake_us.station.sim_driver``) so the hardware station can swap
+in behind the same port names.
 
 Diagram ports (units and frames; see docs/station.md):
 
@@ -93,6 +94,7 @@ from drake_us.station.patient import (
     start_pose_world,
 )
 from drake_us.station.scenario import Scenario, StationError, validate_scenario
+from drake_us.station.sim_driver import AddDiscreteSimIiwaDriver
 from drake_us.station.visualization import (
     add_commanded_pose_sink,
     add_station_visualization,
@@ -252,6 +254,14 @@ def MakeScanStation(
         RigidTransform(RotationMatrix.MakeZRotation(np.pi / 2), [X[0, 3], X[1, 3], BED_TOP_Z]),
     )
     handles = add_patient(plant, scenario, patient, X_WS0)
+
+    arm_plant = make_arm_plant()
+    q0, ok = solve_start_pose(arm_plant, X_WP0)
+    if not ok:
+        raise StationError(
+            f"volunteer {scenario.volunteer}: the start pose (placement {scenario.placement}) "
+            "is not reachable within the iiwa's joint limits"
+        )
     plant.Finalize()
 
     # Collisions: the torso rests on the bed (filtered); only the probe face touches the patient.
@@ -271,17 +281,17 @@ def MakeScanStation(
         manager.Apply(CollisionFilterDeclaration().ExcludeBetween(arm_set, torso_set))
         manager.Apply(CollisionFilterDeclaration().ExcludeBetween(arm_set, bed_set))
 
-    arm_plant = make_arm_plant()
-    q0, ok = solve_start_pose(arm_plant, X_WP0)
-    if not ok:
-        raise StationError(
-            f"volunteer {scenario.volunteer}: the start pose (placement {scenario.placement}) "
-            "is not reachable within the iiwa's joint limits"
-        )
     plant.SetDefaultPositions(iiwa, q0)
 
-    # Arm driver: Drake's SimIiwaDriver (inverse dynamics on the arm+holder model).
-    driver = SimIiwaDriver.AddToBuilder(builder, plant, iiwa, scenario.iiwa_driver, arm_plant)
+    # Arm driver: Drake's SimIiwaDriver's law (inverse dynamics on the arm+holder model), built
+    # discrete (drake_us.station.sim_driver): no continuous state, so no integrator between the
+    # discrete events; Drake's own SimIiwaDriver for torque_only.
+    if scenario.iiwa_driver.control_mode == "torque_only":
+        driver = SimIiwaDriver.AddToBuilder(builder, plant, iiwa, scenario.iiwa_driver,
+                                            arm_plant)
+    else:
+        driver = AddDiscreteSimIiwaDriver(builder, plant, iiwa, scenario.iiwa_driver, arm_plant,
+                                          scenario.plant_config.time_step)
     driver.set_name("iiwa_driver")
     builder.ExportInput(driver.GetInputPort("position"), "iiwa.position")
     if driver.HasInputPort("torque"):
