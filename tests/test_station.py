@@ -375,6 +375,33 @@ def test_sim_scenario_step_holds_the_force_too():
     assert np.all(np.abs(np.array(fz) - 10.0) < 0.5)
 
 
+def test_implicit_pd_station_holds_the_force_at_10ms():
+    """arm_implicit_pd: the plant's PD actuators carry the driver's PD part (SAP, implicit);
+    breathing off (the press loop's breathing sway, ±0.8 N, is the same with either driver)."""
+    scenario = load_scenario("sim", overrides=["meshcat.enabled=false", "arm_implicit_pd=true",
+                                               "patient.breathing.enabled=false",
+                                               "plant_config.time_step=0.01",
+                                               "iiwa_driver.lcm_status_period=0.01"])
+    diagram, station, _ = build_press_diagram(scenario, 10.0, renderer=_FlatRenderer())
+    plant = station.GetSubsystemByName("plant")
+    iiwa = plant.GetModelInstanceByName("iiwa14")
+    assert all(plant.get_joint_actuator(i).has_controller()
+               for i in plant.GetJointActuatorIndices(iiwa))
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    seed_station_context(diagram, ctx, 0)
+    sim.AdvanceTo(2.0)
+    sc = station.GetMyContextFromRoot(ctx)
+    fz = []
+    for t in np.arange(2.1, 3.0001, 0.1):
+        sim.AdvanceTo(t)
+        fz.append(station.GetOutputPort("ft.wrench_T").Eval(sc)[2])
+    assert np.all(np.abs(np.array(fz) - 10.0) < 0.5)
+    with pytest.raises(ScenarioError, match="arm_implicit_pd"):
+        load_scenario("sim", overrides=["arm_implicit_pd=true",
+                                        "plant_config.discrete_contact_approximation=tamsi"])
+
+
 def test_position_only_driver_has_no_torque_input():
     scenario = load_scenario("ci", overrides=["iiwa_driver.control_mode=position_only"])
     station = MakeScanStation(scenario, patient=make_patient(2), renderer=_FlatRenderer())

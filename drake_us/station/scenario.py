@@ -202,6 +202,12 @@ class Scenario:
     #: only the probe face touches the patient; it saves the per-step narrow phase.
     arm_collisions: bool = True
     iiwa_driver: IiwaDriver = dc.field(default_factory=_default_iiwa_driver)
+    #: Whether the plant's PD-controlled actuators apply the simulated driver's PD part
+    #: (Kp = kp·diag M(q0), Kd = kd·diag M(q0): Drake's driver gains on the arm+holder's mass
+    #: matrix at the start pose), solved implicitly by the SAP-family contact solvers, with the
+    #: rest of the driver's law as feed-forward (drake_us.station.sim_driver). Needs
+    #: ``sap``/``similar``/``lagged``; the simulation only.
+    arm_implicit_pd: bool = False
     patient: PatientConfig = dc.field(default_factory=PatientConfig)
     probe: ProbeConfig = dc.field(default_factory=ProbeConfig)
     ft_sensor: FtSensorConfig = dc.field(default_factory=FtSensorConfig)
@@ -262,6 +268,10 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
         raise bad("plant_config.time_step", "above 0.02 s the arm's position loop is unstable")
     if s.plant_config.contact_model not in ("hydroelastic", "hydroelastic_with_fallback"):
         raise bad("plant_config.contact_model", "the probe/patient contact must be hydroelastic")
+    if s.arm_implicit_pd and s.plant_config.discrete_contact_approximation not in (
+            "sap", "similar", "lagged"):
+        raise bad("arm_implicit_pd", "the plant's PD actuators need the sap, similar or lagged "
+                  "discrete_contact_approximation")
     if s.iiwa_driver.control_mode not in IIWA_CONTROL_MODES:
         raise bad("iiwa_driver.control_mode",
                   f"{s.iiwa_driver.control_mode!r} is not one of {', '.join(IIWA_CONTROL_MODES)}")

@@ -25,7 +25,15 @@ port names, gains and limits:
   (x⁺ = a x + (1 − a) u, a = exp(−h/τ)), the generalized contact forces being held between the
   plant's steps.
 
-``tests/test_station.py`` checks that it reproduces ``SimIiwaDriver`` on the station.
+``tests/test_sim_driver.py`` checks that it reproduces ``SimIiwaDriver``'s arm trajectory.
+
+With ``plant_pd_gains`` (Kp, Kd; the scenario's ``arm_implicit_pd``, ``plant_pd_gains``) the
+plant's PD-controlled actuators apply Kp (q_d − q) + Kd (v_d − v) and the driver's actuation is the
+law's torque less that part at the present state: the torque at the present state is unchanged,
+but the PD part is solved implicitly (at the next step's state) by the SAP-family solvers, as
+stiff contact is, so the arm's position loop stays stable and damped at longer plant steps. The
+plant clamps the sum to the effort limits (the driver's ``torque_commanded`` output stays the
+law's clamped torque at the present state).
 """
 
 from __future__ import annotations
@@ -50,7 +58,8 @@ from pydrake.systems.primitives import (
     StateInterpolatorWithDiscreteDerivative,
 )
 
-__all__ = ["DiscreteSimIiwaDriver", "AddDiscreteSimIiwaDriver", "iiwa_driver_gains"]
+__all__ = ["DiscreteSimIiwaDriver", "AddDiscreteSimIiwaDriver", "iiwa_driver_gains",
+           "plant_pd_gains"]
 
 #: Drake's default position gains of the simulated iiwa driver (from the FRI driver), 1/s².
 DEFAULT_KP = (2000.0, 1500.0, 1500.0, 1500.0, 1500.0, 500.0, 500.0)
@@ -67,16 +76,29 @@ def iiwa_driver_gains(config: IiwaDriver, n: int = 7) -> tuple[np.ndarray, np.nd
     return kp, np.full(n, KI), 2.0 * np.sqrt(kp)
 
 
+def plant_pd_gains(controller_plant: MultibodyPlant, q0: np.ndarray,
+                   config: IiwaDriver) -> tuple[np.ndarray, np.ndarray]:
+    """(Kp, Kd) of the plant's PD actuators (N·m/rad, N·m·s/rad): the driver's kp, kd scaled by
+    the diagonal of the arm+holder's mass matrix at ``q0``."""
+    ctx = controller_plant.CreateDefaultContext()
+    controller_plant.SetPositions(ctx, np.asarray(q0, dtype=float))
+    m = np.diag(controller_plant.CalcMassMatrix(ctx)).copy()
+    kp, _, kd = iiwa_driver_gains(config, controller_plant.num_positions())
+    return kp * m, kd * m
+
+
 class DiscreteSimIiwaDriver(Diagram):
     """``SimIiwaDriver``'s ports and law, discrete (see the module docstring).
 
     Inputs ``state`` (14), ``generalized_contact_forces`` (7), ``position`` (7; position modes),
     ``torque`` (7; torque modes). Outputs ``actuation``, ``position_commanded``,
     ``position_measured``, ``velocity_estimated``, ``state_estimated``, ``velocity_commanded``
-    (position modes), ``torque_commanded``, ``torque_measured``, ``torque_external``.
+    (position modes), ``torque_commanded``, ``torque_measured``, ``torque_external``; with
+    ``plant_pd_gains`` also ``desired_state`` (14: q_d, v_d) for the plant's desired-state input.
     """
 
-    def __init__(self, config: IiwaDriver, controller_plant: MultibodyPlant, time_step: float):
+    def __init__(self, config: IiwaDriver, controller_plant: MultibodyPlant, time_step: float,
+                 plant_pd_gains: tuple[np.ndarray, np.ndarray] | None = None):
         super().__init__()
         if not time_step > 0:
             raise ValueError(f"DiscreteSimIiwaDriver: time_step must be > 0, got {time_step}")
@@ -126,6 +148,16 @@ class DiscreteSimIiwaDriver(Diagram):
         b.ConnectInput("state", inverse_dynamics.get_input_port_estimated_state())
         b.Connect(law.get_output_port(), inverse_dynamics.get_input_port_desired_acceleration())
 
+        if plant_pd_gains is not None:
+            # The plant applies Kp (q_d - q) + Kd (v_d - v) implicitly (at the next step's state)
+            # on top of the actuation: the actuation is the law's torque less that PD part at
+            # the present state, so the two agree at the present state.
+            Kp, Kd = (np.asarray(g, dtype=float) for g in plant_pd_gains)
+            pd = b.AddNamedSystem("plant_pd_part", MatrixGain(
+                -np.hstack([np.diag(Kp), np.diag(Kd), -np.diag(Kp), -np.diag(Kd), zeros])))
+            b.Connect(mux.get_output_port(), pd.get_input_port())
+            b.ExportOutput(interp.GetOutputPort("state"), "desired_state")
+
         limits = np.full(n, np.nan)
         for k, index in enumerate(controller_plant.GetJointActuatorIndices()):
             limits[k] = controller_plant.get_joint_actuator(index).effort_limit()
@@ -141,7 +173,15 @@ class DiscreteSimIiwaDriver(Diagram):
                       limiter.get_input_port())
         b_inv = b.AddNamedSystem(
             "B⁻¹", SparseMatrixGain(controller_plant.MakeActuationMatrixPseudoinverse()))
-        b.Connect(limiter.get_output_port(), b_inv.get_input_port())
+        if plant_pd_gains is None:
+            b.Connect(limiter.get_output_port(), b_inv.get_input_port())
+        else:  # the plant clamps the total to the effort limits
+            ff = b.AddNamedSystem("actuation_sum", Adder(2, n))
+            b.Connect(adder.get_output_port() if torque
+                      else inverse_dynamics.get_output_port_generalized_force(),
+                      ff.get_input_port(0))
+            b.Connect(pd.get_output_port(), ff.get_input_port(1))
+            b.Connect(ff.get_output_port(), b_inv.get_input_port())
         b.ExportOutput(b_inv.get_output_port(), "actuation")
 
         pass_q = b.AddNamedSystem("position_pass_through", PassThrough(n))
@@ -162,11 +202,17 @@ class DiscreteSimIiwaDriver(Diagram):
 
 def AddDiscreteSimIiwaDriver(builder: DiagramBuilder, plant: MultibodyPlant, iiwa_instance,
                              config: IiwaDriver, controller_plant: MultibodyPlant,
-                             time_step: float) -> DiscreteSimIiwaDriver:
+                             time_step: float,
+                             plant_pd_gains=None) -> DiscreteSimIiwaDriver:
     """Adds the driver wired to ``plant``'s ``iiwa_instance`` as ``SimIiwaDriver.AddToBuilder``
-    does (state and generalized contact forces in, actuation out)."""
+    does (state and generalized contact forces in, actuation out); with ``plant_pd_gains`` the
+    desired state goes to the plant's PD-controlled actuators too."""
     driver = builder.AddNamedSystem(plant.GetModelInstanceName(iiwa_instance),
-                                    DiscreteSimIiwaDriver(config, controller_plant, time_step))
+                                    DiscreteSimIiwaDriver(config, controller_plant, time_step,
+                                                          plant_pd_gains))
+    if plant_pd_gains is not None:
+        builder.Connect(driver.GetOutputPort("desired_state"),
+                        plant.get_desired_state_input_port(iiwa_instance))
     builder.Connect(plant.get_state_output_port(iiwa_instance), driver.GetInputPort("state"))
     builder.Connect(plant.get_generalized_contact_forces_output_port(iiwa_instance),
                     driver.GetInputPort("generalized_contact_forces"))

@@ -60,6 +60,7 @@ from pydrake.multibody.plant import (
 )
 from pydrake.multibody.tree import (
     FixedOffsetFrame,
+    JointActuatorIndex,
     PdControllerGains,
     PrismaticJoint,
     SpatialInertia,
@@ -94,7 +95,7 @@ from drake_us.station.patient import (
     start_pose_world,
 )
 from drake_us.station.scenario import Scenario, StationError, validate_scenario
-from drake_us.station.sim_driver import AddDiscreteSimIiwaDriver
+from drake_us.station.sim_driver import AddDiscreteSimIiwaDriver, plant_pd_gains
 from drake_us.station.visualization import (
     add_commanded_pose_sink,
     add_station_visualization,
@@ -262,6 +263,14 @@ def MakeScanStation(
             f"volunteer {scenario.volunteer}: the start pose (placement {scenario.placement}) "
             "is not reachable within the iiwa's joint limits"
         )
+    pd_gains = None
+    if scenario.arm_implicit_pd and scenario.iiwa_driver.control_mode != "torque_only":
+        pd_gains = plant_pd_gains(arm_plant, q0, scenario.iiwa_driver)
+        arm_actuators = [plant.get_mutable_joint_actuator(JointActuatorIndex(i))
+                         for i in range(plant.num_actuators())]
+        arm_actuators = [a for a in arm_actuators if a.model_instance() == iiwa]
+        for a, kp, kd in zip(arm_actuators, *pd_gains, strict=True):
+            a.set_controller_gains(PdControllerGains(p=kp, d=kd))
     plant.Finalize()
 
     # Collisions: the torso rests on the bed (filtered); only the probe face touches the patient.
@@ -285,13 +294,14 @@ def MakeScanStation(
 
     # Arm driver: Drake's SimIiwaDriver's law (inverse dynamics on the arm+holder model), built
     # discrete (drake_us.station.sim_driver): no continuous state, so no integrator between the
-    # discrete events; Drake's own SimIiwaDriver for torque_only.
+    # discrete events; Drake's own SimIiwaDriver for torque_only. With arm_implicit_pd the plant's
+    # PD actuators take the law's PD part (implicit in SAP/lagged).
     if scenario.iiwa_driver.control_mode == "torque_only":
         driver = SimIiwaDriver.AddToBuilder(builder, plant, iiwa, scenario.iiwa_driver,
                                             arm_plant)
     else:
         driver = AddDiscreteSimIiwaDriver(builder, plant, iiwa, scenario.iiwa_driver, arm_plant,
-                                          scenario.plant_config.time_step)
+                                          scenario.plant_config.time_step, pd_gains)
     driver.set_name("iiwa_driver")
     builder.ExportInput(driver.GetInputPort("position"), "iiwa.position")
     if driver.HasInputPort("torque"):
