@@ -135,6 +135,8 @@ def main() -> None:
     ap.add_argument("--n-init", type=int, default=1)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--fixed-method", default="variance",
+                    help="how the 40 inference patches are chosen (select_fixed_indices)")
     ap.add_argument("--json", default=None, help="append JSON lines here")
     ap.add_argument("--set", default="", help="extra MaeConfig changes for every trained "
                     "variant, e.g. aux_weight=3,train_mask=fixed")
@@ -164,13 +166,15 @@ def main() -> None:
     sel_test = np.linspace(0, nt - 1, min(nt, args.test_frames)).astype(np.int64)
     W, Wt = canonical_w(tr.w[sel_nodes]), canonical_w(te.w[sel_test])
     imgs_nodes, imgs_test = tr.images[sel_nodes], te.images[sel_test]
-    fixed = select_fixed_indices(tr.images, 40, seed=args.seed)
+    fixed = select_fixed_indices(tr.images, 40, method=args.fixed_method, seed=args.seed,
+                                 w=canonical_w(tr.w), groups=tr.episode)
     wc = canonical_w(tr.w)
     targets = (wc - wc.mean(0)) / np.where(wc.std(0) > 1e-9, wc.std(0), 1.0)
     mean_w = canonical_w(wc.mean(0)[None])
     base = {"task": args.task, "train_frames": int(n), "test_frames_used": int(sel_test.size),
             "train_nodes_used": int(sel_nodes.size), "mae_images": int(sel_mae.size),
-            "epochs": args.epochs, "load_s": time.perf_counter() - t0}
+            "epochs": args.epochs, "fixed_method": args.fixed_method,
+            "fixed": fixed.tolist(), "load_s": time.perf_counter() - t0}
     px = knn_predict(downsample32(imgs_nodes), W, downsample32(imgs_test), 10)
     ref = {"knn_pixels": _errs(px, Wt), "mean": _errs(np.repeat(mean_w, Wt.shape[0], 0), Wt),
            "knn_pixels_all_train": _errs(knn_predict(

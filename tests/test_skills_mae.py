@@ -294,3 +294,27 @@ def test_aux_pose_weight_weighs_the_quaternion_against_the_wrench():
         want = rec + float((err * wts).sum(-1).mean() / wts.sum())
         assert losses[a] == pytest.approx(want, rel=1e-5)
     assert losses[1.0] != pytest.approx(losses[3.0], rel=1e-4)
+
+
+def test_knn_patch_selection_keeps_the_patches_that_carry_w():
+    rng = np.random.default_rng(0)
+    n = 600
+    images = rng.integers(0, 60, (n, 224, 224)).astype(np.uint8)
+    W = rng.normal(size=(n, 10))
+    groups = np.repeat(np.arange(6), 100)
+    informative = (0, 9, 63)  # patches whose brightness is w's first entry (noise elsewhere)
+    for p in informative:
+        r, c = divmod(p, 8)
+        images[:, r * 28:(r + 1) * 28, c * 28:(c + 1) * 28] = np.clip(
+            128 + 40 * W[:, :1, None], 0, 255).astype(np.uint8)
+    fixed = select_fixed_indices(images, 40, method="knn", w=W, groups=groups)
+    assert fixed.shape == (40,) and np.all(np.diff(fixed) > 0)
+    assert set(informative) <= set(fixed.tolist())
+    again = select_fixed_indices(images, 40, method="knn", w=W, groups=groups)
+    np.testing.assert_array_equal(fixed, again)
+    with pytest.raises(PatchError, match="needs w and groups"):
+        select_fixed_indices(images, 40, method="knn")
+    with pytest.raises(PatchError, match="2 demonstrations"):
+        select_fixed_indices(images, 40, method="knn", w=W, groups=np.zeros(n))
+    with pytest.raises(PatchError, match="unknown method"):
+        select_fixed_indices(images, 40, method="best")

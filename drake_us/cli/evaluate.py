@@ -32,6 +32,7 @@ from drake_us.evaluation.settings import (
 from drake_us.skills import recipe
 from drake_us.skills.mae import MaeConfigError
 from drake_us.skills.mc import OBJECTIVES
+from drake_us.skills.patches import FIXED_METHODS
 from drake_us.skills.training import MaeTrainConfig, TrainingError
 
 DEFAULT_OUT = Path("runs/evaluate")
@@ -87,6 +88,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--train-mask", default=None,
                    help="visible patches while training: random (paper) or fixed")
     g.add_argument("--augment", type=float, default=None, help="gain jitter amplitude")
+    g.add_argument("--aux-pose-weight", type=float, default=None,
+                   help="weight of the quaternion against the wrench in the auxiliary loss")
+    g.add_argument("--fixed-patches", choices=FIXED_METHODS, default=None,
+                   help=f"how the 40 inference patches are chosen (default "
+                        f"{recipe.FIXED_PATCHES})")
     g = p.add_argument_group("measurement")
     g.add_argument("--mc-samples", type=int_list, default=None,
                    help="MC N values (default 50,100,200,500,1000,2000,5000,10000)")
@@ -127,12 +133,15 @@ def run(args: argparse.Namespace) -> int:
                                       ("feature", args.feature),
                                       ("aux_weight", args.aux_weight),
                                       ("train_mask", args.train_mask),
-                                      ("augment", args.augment)) if v is not None}
+                                      ("augment", args.augment),
+                                      ("aux_pose_weight", args.aux_pose_weight))
+                    if v is not None}
         mae = replace(train.mae, **mae_over) if mae_over else None
         ef = args.eval_frames
         train, measure = with_overrides(
             train, measure, mae=mae, mae_train=mt, mae_max_images=args.mae_max_images,
             components=args.components, n_init=args.n_init, reg_covar=args.reg_covar,
+            fixed_patches=args.fixed_patches,
             state_components=args.state_components, mc_epochs=args.mc_epochs,
             mc_objective=args.mc_objective,
             mc_samples=args.mc_samples, sigmas=args.sigmas, fps_frames=args.fps_frames,

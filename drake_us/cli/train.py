@@ -22,6 +22,7 @@ from drake_us.skills import recipe
 from drake_us.skills.mae import MaeConfigError
 from drake_us.skills.mc import OBJECTIVES
 from drake_us.skills.model import MANIFEST, ModelLoadError, SkillModel
+from drake_us.skills.patches import FIXED_METHODS
 from drake_us.skills.pipeline import fit_skill_model, load_split_arrays
 from drake_us.skills.policy import PolicyError
 from drake_us.skills.targets import TARGETS, TargetError, check_target
@@ -70,6 +71,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="visible patches while training: random (the paper) or fixed")
     g.add_argument("--augment", type=float, default=None,
                    help="gain jitter amplitude while training (0: none)")
+    g.add_argument("--aux-pose-weight", type=float, default=None,
+                   help="weight of the quaternion against the wrench in the auxiliary loss")
+    g.add_argument("--fixed-patches", choices=FIXED_METHODS, default=recipe.FIXED_PATCHES,
+                   help="how the 40 inference patches are chosen (default: the recipe's "
+                        f"{recipe.FIXED_PATCHES})")
     g.add_argument("--mae-max-images", type=int, default=None,
                    help="train the MAE on at most this many evenly spaced frames (0 = all)")
     g.add_argument("--encoder-from", type=Path, default=None, metavar="MODEL_DIR",
@@ -85,7 +91,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--gmm-max-nodes", type=int, default=None,
                    help="fit the GMM on at most this many evenly spaced frames (default: the "
                         "recipe; 0 = all)")
-    g.add_argument("--reg-covar", type=float, default=1e-3)
+    g.add_argument("--reg-covar", type=float, default=recipe.GMM_REG_COVAR)
     g.add_argument("--m-sigma", type=float, default=3.0)
     g.add_argument("--reading", choices=("mass", "literal"), default="mass")
     g.add_argument("--condition-on-state", action="store_true",
@@ -176,6 +182,7 @@ def run(args: argparse.Namespace) -> int:
                                     ("--aux-weight", args.aux_weight),
                                     ("--train-mask", args.train_mask),
                                     ("--augment", args.augment),
+                                    ("--aux-pose-weight", args.aux_pose_weight),
                                     ("--mae-max-images", args.mae_max_images))
                      if v is not None]
         if mae_flags:
@@ -209,7 +216,8 @@ def run(args: argparse.Namespace) -> int:
             ("decoder_heads", args.heads), ("decoder_dim", args.decoder_width),
             ("decoder_depth", args.decoder_depth), ("feature", args.feature),
             ("aux_weight", args.aux_weight), ("train_mask", args.train_mask),
-            ("augment", args.augment)) if v is not None}
+            ("augment", args.augment), ("aux_pose_weight", args.aux_pose_weight))
+            if v is not None}
         mae_cfg = replace(recipe.MAE_RECIPE, **over)
         tover = {k: v for k, v in (("epochs", args.epochs), ("batch_size", args.batch_size),
                                    ("lr", args.lr)) if v is not None}
@@ -243,6 +251,7 @@ def run(args: argparse.Namespace) -> int:
                        "objective": args.mc_objective,
                        "hidden": args.mc_hidden or recipe.MC_HIDDEN},
             train_mc=not args.no_mc, mae_max_images=args.mae_max_images or None,
+            fixed_patches=args.fixed_patches,
             bic_ks=args.bic_ks, gmm_max_nodes=args.gmm_max_nodes or None,
             checkpoint_dir=ck, resume=not args.no_resume, progress=progress,
             device=args.device, metadata=meta, encoder=encoder, target=args.target,

@@ -165,6 +165,7 @@ def get_task_models(data: str | Path, task: str, models_dir: str | Path, train: 
         policy_kwargs={"n_components": train.components, "n_init": train.n_init,
                        "reg_covar": train.reg_covar},
         mc_kwargs=mc_kw, train_mc=True, mae_max_images=train.mae_max_images, bic_ks=(),
+        fixed_patches=train.fixed_patches,
         gmm_max_nodes=train.gmm_max_nodes,
         checkpoint_dir=None, progress=progress,
         metadata={"split": task, "evaluation_cache_key": key,

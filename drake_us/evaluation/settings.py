@@ -9,6 +9,7 @@ from typing import Any
 from drake_us.skills import recipe
 from drake_us.skills.mae import MaeConfig
 from drake_us.skills.mc import OBJECTIVES
+from drake_us.skills.patches import FIXED_METHODS
 from drake_us.skills.training import MaeTrainConfig
 
 PAPER_MC_SAMPLES = (50, 100, 200, 500, 1000, 2000, 5000, 10000)
@@ -30,6 +31,7 @@ class TrainSettings:
     components/n_init/reg_covar: the image-only GMM policy (the paper: K = 16); gmm_max_nodes:
     both GMMs are fitted on at most this many evenly spaced training nodes (None: all).
     state_components: K of the state-conditioned policy ``(v_t, w_t) -> w_{t+1}`` (60-D nodes).
+    fixed_patches: how the 40 inference patches are chosen (``select_fixed_indices``).
     mc_epochs/mc_hidden/mc_objective: the MC scorer (the recipe's objective by default;
     ``kernel``, ``similarity`` or ``infonce``: drake_us.skills.mc).
     """
@@ -39,7 +41,8 @@ class TrainSettings:
     mae_max_images: int | None = recipe.MAE_MAX_IMAGES
     components: int = 16
     n_init: int = recipe.GMM_N_INIT
-    reg_covar: float = 1e-3
+    reg_covar: float = recipe.GMM_REG_COVAR
+    fixed_patches: str = recipe.FIXED_PATCHES
     gmm_max_nodes: int | None = recipe.GMM_MAX_NODES
     state_components: int = 16
     mc_epochs: int = recipe.MC_EPOCHS
@@ -56,6 +59,9 @@ class TrainSettings:
         if self.mc_objective not in OBJECTIVES:
             raise SettingsError(f"mc_objective must be one of {', '.join(OBJECTIVES)}, got "
                                 f"{self.mc_objective!r}")
+        if self.fixed_patches not in FIXED_METHODS:
+            raise SettingsError(f"fixed_patches must be one of {', '.join(FIXED_METHODS)}, got "
+                                f"{self.fixed_patches!r}")
         if not self.reg_covar > 0:
             raise SettingsError(f"reg_covar must be > 0, got {self.reg_covar}")
 

@@ -95,23 +95,34 @@ def check_fixed_indices(idx: NDArray, num_kept: int = NUM_KEPT) -> NDArray[np.in
     return a
 
 
+FIXED_METHODS = ("variance", "random", "knn")
+
+
 def select_fixed_indices(
     images: NDArray[np.uint8], num_kept: int = NUM_KEPT, method: str = "variance",
     seed: int = 0,
     max_images: int = 2000,
+    w: NDArray | None = None,
+    groups: NDArray | None = None,
 ) -> NDArray[np.int64]:
     """Choose the one patch set used at inference (DESIGN.md point 2).
 
     ``variance``: the ``num_kept`` patches whose pixels vary most across the given images
     (the sector's corners outside the scan are always 0 and carry nothing), counting both the
     variation over images and within the patch, on at most ``max_images`` evenly spaced images;
-    ties go to the lower index. ``random``: a seeded random set. Returned sorted ascending.
+    ties go to the lower index. ``random``: a seeded random set. ``knn``: the patches that
+    carry most of what the images say about ``w`` (needs ``w [N, 10]`` and ``groups [N]``, the
+    demonstration of each frame): see :func:`knn_patch_selection`. Returned sorted ascending.
     """
+    if method == "knn":
+        if w is None or groups is None:
+            raise PatchError("fixed patch selection 'knn' needs w and groups (demonstrations)")
+        return knn_patch_selection(images, w, groups, num_kept)
     if method == "random":
         rng = np.random.default_rng(seed)
         return np.sort(rng.choice(NUM_PATCHES, size=num_kept, replace=False)).astype(np.int64)
     if method != "variance":
-        raise PatchError(f"fixed patch selection: unknown method {method!r} (variance, random)")
+        raise PatchError(f"fixed patch selection: unknown method {method!r} {FIXED_METHODS}")
     imgs = check_images(images)
     if imgs.shape[0] > max_images:  # evenly spaced subsample bounds memory (float64 copy)
         imgs = imgs[np.linspace(0, imgs.shape[0] - 1, max_images).astype(np.int64)]
@@ -123,3 +134,59 @@ def select_fixed_indices(
     per_patch += mean.transpose(0, 2, 1, 3).reshape(NUM_PATCHES, PATCH_DIM).var(axis=1)
     order = np.lexsort((np.arange(NUM_PATCHES), -per_patch))
     return np.sort(order[:num_kept]).astype(np.int64)
+
+
+def knn_patch_selection(images: NDArray[np.uint8], w: NDArray, groups: NDArray,
+                        num_kept: int = NUM_KEPT, k: int = 10, max_fit: int = 2000,
+                        max_val: int = 600) -> NDArray[np.int64]:
+    """Greedy backward elimination of patches by k-NN validation error (DESIGN.md point 2).
+
+    Each image is reduced to 7x7-block means (the k-NN reference's 32x32 pixels: 16 values
+    per patch); the frames are split by demonstration (``groups``: every other demonstration
+    validates) into at most ``max_fit`` evenly spaced reference and ``max_val`` validation
+    frames; starting from all 64 patches, the patch whose removal leaves the lowest mean
+    squared error of the k-NN prediction of the standardised ``w`` of the validation frames
+    is removed, until ``num_kept`` remain. Squared distances add over patches, so every
+    candidate costs one subtraction and a partial sort. Deterministic.
+    """
+    imgs = check_images(images)
+    w = np.asarray(w, dtype=np.float64)
+    groups = np.asarray(groups)
+    n = imgs.shape[0]
+    if w.shape != (n, 10) or groups.shape != (n,) or not np.isfinite(w).all():
+        raise PatchError(f"knn patch selection: w must be finite [{n}, 10] and groups [{n}], "
+                         f"got {w.shape} and {groups.shape}")
+    ids = np.unique(groups)
+    if ids.size < 2:
+        raise PatchError("knn patch selection: needs frames of at least 2 demonstrations")
+    val = np.isin(groups, ids[1::2])
+    fit_i, val_i = np.flatnonzero(~val), np.flatnonzero(val)
+    fit_i = fit_i[np.linspace(0, fit_i.size - 1, min(fit_i.size, max_fit)).astype(np.int64)]
+    val_i = val_i[np.linspace(0, val_i.size - 1, min(val_i.size, max_val)).astype(np.int64)]
+    k = min(k, fit_i.size)
+    sd = w[fit_i].std(0)
+    wz = (w - w[fit_i].mean(0)) / np.where(sd > 1e-9, sd, 1.0)
+
+    def cells(i: NDArray) -> NDArray[np.float32]:  # [m, 64, 16] block means per patch
+        x = imgs[i].reshape(-1, GRID, 4, 7, GRID, 4, 7).mean(axis=(3, 6), dtype=np.float32)
+        return x.transpose(0, 1, 3, 2, 4).reshape(-1, NUM_PATCHES, 16)
+
+    a, b = cells(val_i), cells(fit_i)
+    # d[p, q, f] = squared distance of validation frame q to reference frame f on patch p
+    d = ((a * a).sum(-1).T[:, :, None] + (b * b).sum(-1).T[:, None, :]
+         - 2.0 * np.einsum("qpc,fpc->pqf", a, b, optimize=True))
+    np.maximum(d, 0.0, out=d)
+    total = d.sum(0)
+    wf, wq = wz[fit_i], wz[val_i]
+    keep = list(range(NUM_PATCHES))
+    while len(keep) > num_kept:
+        best, best_err = -1, np.inf
+        for p in keep:
+            rest = total - d[p]
+            nn = np.argpartition(rest, k - 1, axis=1)[:, :k]
+            err = float(((wf[nn].mean(1) - wq) ** 2).mean())
+            if err < best_err:
+                best, best_err = p, err
+        keep.remove(best)
+        total -= d[best]
+    return np.asarray(keep, dtype=np.int64)

@@ -137,7 +137,7 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
             print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", file=sys.stderr, flush=True)
 
     if encoder is None:
-        encoder = _train_encoder(images, w, mae_config, mae_train, mae_max_images,
+        encoder = _train_encoder(images, w, episode, mae_config, mae_train, mae_max_images,
                                  fixed_patches, checkpoint_dir, resume, progress, device, report)
         if encoder is None:  # a non-zero torchrun rank
             return None
@@ -226,7 +226,7 @@ def fit_skill_model(images: NDArray[np.uint8], w: NDArray, episode: NDArray | No
                       horizon_s=horizon_s)
 
 
-def _train_encoder(images, w, mae_config, mae_train, mae_max_images, fixed_patches,
+def _train_encoder(images, w, episode, mae_config, mae_train, mae_max_images, fixed_patches,
                    checkpoint_dir, resume, progress, device, report) -> MaeEncoder | None:
     """Train the MAE (the first stage of ``fit_skill_model``); None on a non-zero rank."""
     t0 = time.perf_counter()
@@ -236,7 +236,7 @@ def _train_encoder(images, w, mae_config, mae_train, mae_max_images, fixed_patch
         sel = np.linspace(0, n - 1, mae_max_images).astype(np.int64)
     # The inference patch set is chosen first: the auxiliary head trains on its feature.
     fixed = select_fixed_indices(images, mae_config.num_kept, method=fixed_patches,
-                                 seed=mae_train.seed)
+                                 seed=mae_train.seed, w=canonical_w(w), groups=episode)
     targets = None
     if mae_config.aux_weight > 0:
         wc = canonical_w(w)

@@ -22,6 +22,11 @@ MAE_RECIPE = MaeConfig(embed_dim=64, depth=2, num_heads=4, decoder_dim=64, decod
                        decoder_heads=4, feature="postnorm", aux_weight=1.0, train_mask="fixed",
                        augment=0.0)
 MAE_TRAIN_RECIPE = MaeTrainConfig(epochs=6, batch_size=64, lr=1e-3)
+# How the 40 inference patches are chosen (drake_us.skills.patches.select_fixed_indices):
+# ``variance`` (the most varying patches); ``knn`` (backward elimination by k-NN validation
+# error on held-out training demonstrations) is measured in docs/skills.md.
+FIXED_PATCHES = "variance"
+GMM_REG_COVAR = 1e-3  # covariance floor of the GMM in the standardised space
 MAE_MAX_IMAGES: int | None = 16000  # evenly spaced training frames the MAE sees (None: all)
 GMM_N_INIT = 1  # EM starts of the GMM (K = 16 full covariances)
 GMM_MAX_NODES: int | None = 20000  # evenly spaced nodes the GMMs and the MC are fitted on
