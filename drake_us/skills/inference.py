@@ -3,7 +3,9 @@
 ``NumpyMaeEncoder`` runs the arithmetic of ``MaeEncoder.feature_one``'s fast path (pre-arranged
 weights: transposed, the fixed patches' position code and the 1/255 pixel scale folded into the
 patch embedding) with numpy float32 matrix products, and GELU (the exact, erf form, as
-``torch.nn.functional.gelu``) in a small numba kernel. It agrees with the torch module to float32
+``torch.nn.functional.gelu``) in a small numba kernel; ``feature_one`` (one image, the control
+loop's call) runs the same float32 arithmetic as one compiled kernel
+(``drake_us.skills.kernels.mae_feature_one``). It agrees with the torch module to float32
 rounding (``tests/test_skills_inference.py``) and is what a model directory's ``encoder.npz``
 holds, so loading a model for the control loop needs neither torch nor its ~3 s import; the
 torch ``MaskedAutoencoder`` is loaded from ``encoder.pt`` only when asked for (``.model``:
@@ -22,6 +24,12 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from drake_us.skills.kernels import (
+    FEATURE_LINEAR,
+    FEATURE_PRENORM,
+    FEATURE_READOUT,
+    mae_feature_one,
+)
 from drake_us.skills.mae_config import MaeConfig
 from drake_us.skills.patches import (
     GRID,
@@ -147,6 +155,13 @@ class NumpyMaeEncoder:
                 raise InferenceError(f"encoder array {name!r}: expected finite float {shape}, "
                                      f"got {a.dtype}{a.shape}")
             self._w[name] = np.ascontiguousarray(a, dtype=np.float32)
+        # the blocks' arrays stacked along a leading depth axis (the kernel's arguments); the
+        # per-block arrays are views of them
+        self._stacked = tuple(np.stack([self._w[f"block{i}.{k}"] for i in range(config.depth)])
+                              for k in BLOCK_ARRAYS)
+        for k, st in zip(BLOCK_ARRAYS, self._stacked):
+            for i in range(config.depth):
+                self._w[f"block{i}.{k}"] = st[i]
         self._blocks = [tuple(self._w[f"block{i}.{k}"] for k in BLOCK_ARRAYS)
                         for i in range(config.depth)]
         r, c = np.divmod(self.fixed_indices, GRID)
@@ -154,6 +169,29 @@ class NumpyMaeEncoder:
         cols = c[:, None] * PATCH_SIZE + np.arange(PATCH_SIZE)[None, :]
         self._flat = (rows[:, :, None] * IMAGE_SIZE + cols[:, None, :]).reshape(-1)
         self._heads = config.num_heads
+        self._kernel_args = self._make_kernel_args(r, c)
+
+    def _make_kernel_args(self, r: np.ndarray, c: np.ndarray) -> tuple:
+        """The arguments of ``kernels.mae_feature_one`` after the image (weights transposed)."""
+        w, cfg = self._w, self.config
+        d = cfg.embed_dim
+
+        def t(a: np.ndarray) -> np.ndarray:  # [..., in, out] -> [..., out, in], contiguous
+            return np.ascontiguousarray(np.swapaxes(a, -1, -2))
+
+        g1, b1, wqkv, bqkv, wo, bo, g2, b2, w1, bb1, w2, bb2 = self._stacked
+        if cfg.feature == "prenorm":
+            mode = FEATURE_PRENORM
+            ro = (np.ones(d, np.float32), np.zeros(d, np.float32), np.zeros((1, d), np.float32),
+                  np.zeros(1, np.float32))
+        else:
+            mode = FEATURE_LINEAR if cfg.feature == "linear" else FEATURE_READOUT
+            u = t(w["readout.u"]) if mode == FEATURE_LINEAR else w["readout.u"].reshape(1, d)
+            ro = (w["readout.g"], w["readout.b"], u, w["readout.c"])
+        return (np.ascontiguousarray(r * PATCH_SIZE, dtype=np.int64),
+                np.ascontiguousarray(c * PATCH_SIZE, dtype=np.int64), PATCH_SIZE, t(w["we"]),
+                w["be"], g1, b1, t(wqkv), bqkv, t(wo), bo, g2, b2, t(w1), bb1, t(w2), bb2, *ro,
+                mode, self._heads)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -234,5 +272,9 @@ class NumpyMaeEncoder:
         if image.shape != (IMAGE_SIZE, IMAGE_SIZE) or image.dtype != np.uint8:
             check_images(image, "image")
             raise PatchError(f"image: expected one [224, 224] uint8 image, got {image.shape}")
+        return mae_feature_one(np.ascontiguousarray(image), *self._kernel_args)
+
+    def feature_one_numpy(self, image: NDArray[np.uint8]) -> NDArray[np.float64]:
+        """``feature_one`` through the NumPy code (``_forward``; the kernel's test reference)."""
         x = image.reshape(-1)[self._flat].reshape(self.dim, PATCH_DIM).astype(np.float32)
         return self._forward(x).astype(np.float64)

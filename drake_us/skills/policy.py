@@ -39,6 +39,7 @@ from drake_us.skills.gmr import (
     MixtureError,
     logsumexp,
 )
+from drake_us.skills.kernels import gmm_policy_step
 
 W_DIM = 10  # (qw, qx, qy, qz, fx, fy, fz, tx, ty, tz)
 READINGS = ("literal", "mass")
@@ -291,6 +292,12 @@ class GmmSkillPolicy:
         self.gmr_ = GaussianMixtureRegression(weights, means, covariances,
                                               np.arange(self.in_dim_), np.arange(self.in_dim_, d))
         self._out_mean, self._out_scale = mean[self.in_dim_:], scale[self.in_dim_:]
+        g, r, i = self.geometry_, self.gmr_, self.in_dim_
+        # gmm_policy_step's arrays: the inputs come first, so the output block of the joint
+        # covariance's inverse Cholesky factor is the conditional covariance's
+        self._kernel_args = tuple(np.ascontiguousarray(a) for a in (
+            mean[:i], scale[:i], r._Sall, r._Sconst, r._const, r._cond_flat, g.Linv[:, i:, i:],
+            g.means[:, i:], g.log_weights, g.logdet, self._out_mean, self._out_scale))
         self._fitted = True
 
     # ------------------------------------------------------------------ state
@@ -349,11 +356,28 @@ class GmmSkillPolicy:
         ``w`` (the flags are still computed).
         """
         self._check_fitted()
-        x = self._inputs(V, W_prev)
+        if (W_prev is None and not self.condition_on_state and type(V) is np.ndarray
+                and V.dtype == np.float64 and V.shape == (1, self.v_dim_)
+                and V.flags.c_contiguous):
+            x = V  # the control loop's call: the kernel checks finiteness
+        else:
+            x = self._inputs(V, W_prev)
         return self._predict_std(x, m_sigma, reading, adapt)
 
     def _predict_std(self, x: FloatArray, m_sigma: float | None, reading: str | None,
                      adapt: bool) -> SkillPrediction:
+        m = self.m_sigma if m_sigma is None else m_sigma
+        r2 = sigma_radius_sq(m, self.geometry_.dim, self.reading if reading is None else reading)
+        w, w_gmr, cov, stable, loglik, nearest, maha, finite = gmm_policy_step(
+            x, *self._kernel_args, r2, adapt)
+        if not finite:  # only from predict's fast path (x is V): _inputs' message
+            _as_matrix(x, self.in_dim_, "V (image features)")
+        return SkillPrediction(w=w, stable=stable, log_likelihood=loglik, component=nearest,
+                               mahalanobis=maha, covariance=cov, w_gmr=w_gmr)
+
+    def _predict_std_numpy(self, x: FloatArray, m_sigma: float | None, reading: str | None,
+                           adapt: bool) -> SkillPrediction:
+        """``_predict_std`` in NumPy through the mixture classes (the kernel's reference)."""
         m = self.m_sigma if m_sigma is None else m_sigma
         r2 = sigma_radius_sq(m, self.geometry_.dim, self.reading if reading is None else reading)
         xs = (x - self.mean_[:self.in_dim_]) / self.scale_[:self.in_dim_]
