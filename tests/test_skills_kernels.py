@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from drake_us.skills.inference import NumpyMaeEncoder
-from drake_us.skills.kernels import _matmul_bias
+from drake_us.skills.kernels import _matmul_bias, conditioned_inputs
 from drake_us.skills.mae_config import MaeConfig
 from drake_us.skills.policy import GmmSkillPolicy, PolicyError
 from drake_us.skills.synthetic import latent_walk, w_from_latent
@@ -116,9 +116,26 @@ def test_policy_kernel_equals_the_numpy_reference(conditioned):
             seen_stable |= bool(pred.stable.any())
             seen_unstable |= bool((~pred.stable).any())
     assert seen_stable and seen_unstable  # both branches of the adaptation were exercised
-    # one row at a time (the control loop's call) as in the batch
-    one = pol.predict(Vq[3:4], None if Wq is None else Wq[3:4])
-    _assert_same(one, pol._predict_std_numpy(x[3:4], None, None, True))
+    # one row at a time (the control loop's call, its own input path) as in the batch
+    for r in (3, 20):
+        wp = None if Wq is None else Wq[r:r + 1] * np.array([-2.0] * 4 + [1.0] * 6)
+        one = pol.predict(Vq[r:r + 1], wp)  # (a negative, unnormalised quaternion in w_prev)
+        _assert_same(one, pol._predict_std_numpy(pol._inputs(Vq[r:r + 1], wp), None, None,
+                                                 True))
+
+
+def test_conditioned_inputs_equal_the_numpy_inputs():
+    for part in ("w", "orientation"):
+        pol, V, W = _fitted_policy(True)
+        pol.state_part = part
+        w = W[:1] * np.array([-3.0] * 4 + [1.0] * 6)
+        x, finite = conditioned_inputs(V[:1], w, pol.state_dim)
+        assert finite
+        np.testing.assert_array_equal(x, pol._inputs(V[:1], w))
+        w[0, 7] = np.inf
+        assert not conditioned_inputs(V[:1], w, pol.state_dim)[1]
+        with pytest.raises(PolicyError, match=r"W_prev: non-finite value at row 0, column 7"):
+            pol.predict(V[:1], w)
 
 
 def test_policy_kernel_refuses_non_finite_features_by_name():

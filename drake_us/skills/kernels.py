@@ -230,6 +230,30 @@ def _canonical_quat_(w):
 
 
 @njit(**_JIT)
+def conditioned_inputs(v, w_prev, state_dim):
+    """A state-conditioned policy's inputs ``[B, dv + state_dim]``: the features, then the first
+    ``state_dim`` of ``w_prev`` with its quaternion canonical (``canonical_w``), and whether all
+    of ``v`` and ``w_prev`` are finite (the rest undefined when not)."""
+    b, dv = v.shape
+    x = np.empty((b, dv + state_dim))
+    w = np.empty(w_prev.shape[1])
+    finite = True
+    for row in range(b):
+        for i in range(dv):
+            x[row, i] = v[row, i]
+            if not np.isfinite(v[row, i]):
+                finite = False
+        for j in range(w.size):
+            w[j] = w_prev[row, j]
+            if not np.isfinite(w[j]):
+                finite = False
+        _canonical_quat_(w)
+        for j in range(state_dim):
+            x[row, dv + j] = w[j]
+    return x, finite
+
+
+@njit(**_JIT)
 def gmm_policy_step(x, in_mean, in_scale, s_all, s_const, const, cond_flat, loo_inv, mu_out,
                     log_w, logdet, out_mean, out_scale, r2, adapt):
     """GMR + evaluation + adaptation of ``GmmSkillPolicy`` for inputs ``x [B, din]`` (SI).

@@ -39,7 +39,7 @@ from drake_us.skills.gmr import (
     MixtureError,
     logsumexp,
 )
-from drake_us.skills.kernels import gmm_policy_step
+from drake_us.skills.kernels import conditioned_inputs, gmm_policy_step
 
 W_DIM = 10  # (qw, qx, qy, qz, fx, fy, fz, tx, ty, tz)
 READINGS = ("literal", "mass")
@@ -360,6 +360,13 @@ class GmmSkillPolicy:
                 and V.dtype == np.float64 and V.shape == (1, self.v_dim_)
                 and V.flags.c_contiguous):
             x = V  # the control loop's call: the kernel checks finiteness
+        elif (self.condition_on_state and type(V) is np.ndarray and type(W_prev) is np.ndarray
+              and V.dtype == W_prev.dtype == np.float64 and V.shape == (1, self.v_dim_)
+              and W_prev.shape == (1, W_DIM) and V.flags.c_contiguous
+              and W_prev.flags.c_contiguous):  # the same for a state-conditioned policy
+            x, finite = conditioned_inputs(V, W_prev, self.state_dim)
+            if not finite:
+                x = self._inputs(V, W_prev)  # raises, naming the array
         else:
             x = self._inputs(V, W_prev)
         return self._predict_std(x, m_sigma, reading, adapt)
