@@ -70,8 +70,7 @@ class MaeEncoderSystem(LeafSystem):
         sampling slightly later (default 2 ms) uses the frame just rendered instead of the
         previous one (Drake evaluates all events at one time from the state before any of them).
 
-    State (discrete): ``[feature (dim), image_stamp_s, frame_count]`` (group 0), and each
-    output's copy of its slice (groups 1-3, served by ``DeclareStateOutputPort``).
+    State (discrete): ``[feature (dim), image_stamp_s, frame_count]``.
     """
 
     def __init__(self, encoder, period_s: float = 0.1, offset_s: float = 0.002) -> None:
@@ -90,16 +89,14 @@ class MaeEncoderSystem(LeafSystem):
         x0 = np.concatenate([np.zeros(self.dim), [np.nan, 0.0]])
         self._state = self.DeclareDiscreteState(x0)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, offset_s, self._update)
-        # Each output is a discrete-state group of its own, a copy of its slice of the state
-        # written by the update: Drake serves it (DeclareStateOutputPort) without calling back
-        # into Python (the policy's update reads two of them).
+        deps = {self.xd_ticket()}
         d = self.dim
-        self._outputs = []
-        for name, s in (("feature", slice(0, d)), ("image_stamp_s", slice(d, d + 1)),
-                        ("frame_count", slice(d + 1, d + 2))):
-            group = self.DeclareDiscreteState(x0[s])
-            self.DeclareStateOutputPort(name, group)
-            self._outputs.append((group, s))
+        self.DeclareVectorOutputPort("feature", d, lambda c, o: self._out(c, o, 0, d),
+                                     prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("image_stamp_s", 1, lambda c, o: self._out(c, o, d, d + 1),
+                                     prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("frame_count", 1, lambda c, o: self._out(c, o, d + 1, d + 2),
+                                     prerequisites_of_calc=deps)
 
     def _update(self, context, discrete_state) -> None:
         t0 = time.perf_counter()
@@ -108,11 +105,13 @@ class MaeEncoderSystem(LeafSystem):
         age = float(self._age.Eval(context)[0]) if self._age.HasValue(context) else 0.0
         v = np.asarray(self._encoder.feature_one(image), dtype=np.float64).reshape(self.dim)
         stamp = context.get_time() - age
-        x = np.concatenate([v, [stamp, x[-1] + 1.0]])
-        discrete_state.get_mutable_vector(self._state).SetFromVector(x)
-        for group, s in self._outputs:
-            discrete_state.get_mutable_vector(group).SetFromVector(x[s])
+        discrete_state.get_mutable_vector(self._state).SetFromVector(
+            np.concatenate([v, [stamp, x[-1] + 1.0]])
+        )
         self.step_times_s.append(time.perf_counter() - t0)
+
+    def _out(self, context, output: BasicVector, a: int, b: int) -> None:
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[a:b])
 
 
 # Layout of SkillPolicySystem's state.
@@ -145,9 +144,8 @@ class SkillPolicySystem(LeafSystem):
     relative policy); ``w_predicted`` (10) is the model's own output (equal to ``w_target`` for
     an absolute policy).
 
-    State (discrete, group 0, 26): ``[w (10), stable, log_likelihood, component, image_stamp_s,
-    valid, count, w_predicted (10)]`` (groups 1-9: the outputs' copies of their slices, as
-    ``MaeEncoderSystem``'s). A feature (or, relative, a measured pose) that is not finite
+    State (discrete, 26): ``[w (10), stable, log_likelihood, component, image_stamp_s, valid,
+    count, w_predicted (10)]``. A feature (or, relative, a measured pose) that is not finite
     yields no prediction (outputs unchanged, ``valid`` 0), and a policy error is raised with the
     time in the message.
     """
@@ -180,17 +178,17 @@ class SkillPolicySystem(LeafSystem):
                       if self.relative else None)
         self._state = self.DeclareDiscreteState(x0)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, offset_s, self._update)
-        # outputs as state groups of their own, as MaeEncoderSystem's
-        self._outputs = []
+        deps = {self.xd_ticket()}
         for name, a, b in (("q_SP_target", 0, 4), ("wrench_target", 4, 10), ("w_target", 0, 10),
                            ("stable", _STABLE, _STABLE + 1),
                            ("log_likelihood", _LOGLIK, _LOGLIK + 1),
                            ("component", _COMP, _COMP + 1), ("image_stamp_s", _STAMP, _STAMP + 1),
                            ("valid", _VALID, _VALID + 1),
                            ("w_predicted", _PRED.start, _PRED.stop)):
-            group = self.DeclareDiscreteState(x0[a:b])
-            self.DeclareStateOutputPort(name, group)
-            self._outputs.append((group, slice(a, b)))
+            self.DeclareVectorOutputPort(
+                name, b - a, lambda c, o, a=a, b=b: self._out(c, o, a, b),
+                prerequisites_of_calc=deps,
+            )
 
     def _update(self, context, discrete_state) -> None:
         t0 = time.perf_counter()
@@ -228,9 +226,10 @@ class SkillPolicySystem(LeafSystem):
             x[_VALID] = 1.0
             x[_COUNT] += 1.0
         discrete_state.get_mutable_vector(self._state).SetFromVector(x)
-        for group, s in self._outputs:
-            discrete_state.get_mutable_vector(group).SetFromVector(x[s])
         self.step_times_s.append(time.perf_counter() - t0)
+
+    def _out(self, context, output: BasicVector, a: int, b: int) -> None:
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[a:b])
 
 
 class SkillStateFromSensors(LeafSystem):
