@@ -70,6 +70,8 @@ VARIANTS: dict[str, dict] = {
                          "train_mask": "fixed", "aux_pose_weight": 3.0},
     "aux_linear_w128": {"feature": "linear", "aux_weight": 1.0, "augment": 0.0,
                         "train_mask": "fixed", "embed_dim": 128},
+    "aux_linear_w128_pose3": {"feature": "linear", "aux_weight": 1.0, "augment": 0.0,
+                              "train_mask": "fixed", "embed_dim": 128, "aux_pose_weight": 3.0},
     "aux_linear_d4": {"feature": "linear", "aux_weight": 1.0, "augment": 0.0,
                       "train_mask": "fixed", "depth": 4},
     "aux3_postnorm": {"feature": "postnorm", "aux_weight": 3.0, "augment": 0.0,

@@ -356,13 +356,8 @@ def test_ft_noise_lives_in_the_context_and_follows_the_seed():
     np.testing.assert_allclose(a[:, 2] * 40, np.round(a[:, 2] * 40), atol=1e-9)
 
 
-def test_sim_scenario_step_holds_the_force_too():
-    """sim.yaml with the coarser 10 ms step (breathing off here) gives the same steady state."""
-    scenario = load_scenario("sim", overrides=["meshcat.enabled=false",
-                                               "patient.breathing.enabled=false",
-                                               "plant_config.time_step=0.01"])
-    assert scenario.plant_config.time_step == 0.01
-    diagram, station, _ = build_press_diagram(scenario, 10.0, renderer=_FlatRenderer())
+def _press_fz(diagram, station) -> np.ndarray:
+    """fz (N) of a pressed station, every 0.1 s from 2.1 to 3.0 s."""
     sim = Simulator(diagram)
     ctx = sim.get_mutable_context()
     seed_station_context(diagram, ctx, 0)
@@ -372,7 +367,17 @@ def test_sim_scenario_step_holds_the_force_too():
     for t in np.arange(2.1, 3.0001, 0.1):
         sim.AdvanceTo(t)
         fz.append(station.GetOutputPort("ft.wrench_T").Eval(sc)[2])
-    assert np.all(np.abs(np.array(fz) - 10.0) < 0.5)
+    return np.array(fz)
+
+
+def test_sim_scenario_step_holds_the_force_too():
+    """sim.yaml with the coarser 10 ms step (breathing off here) gives the same steady state."""
+    scenario = load_scenario("sim", overrides=["meshcat.enabled=false",
+                                               "patient.breathing.enabled=false",
+                                               "plant_config.time_step=0.01"])
+    assert scenario.plant_config.time_step == 0.01
+    diagram, station, _ = build_press_diagram(scenario, 10.0, renderer=_FlatRenderer())
+    assert np.all(np.abs(_press_fz(diagram, station) - 10.0) < 0.5)
 
 
 def test_implicit_pd_station_holds_the_force_at_10ms():
@@ -387,16 +392,7 @@ def test_implicit_pd_station_holds_the_force_at_10ms():
     iiwa = plant.GetModelInstanceByName("iiwa14")
     assert all(plant.get_joint_actuator(i).has_controller()
                for i in plant.GetJointActuatorIndices(iiwa))
-    sim = Simulator(diagram)
-    ctx = sim.get_mutable_context()
-    seed_station_context(diagram, ctx, 0)
-    sim.AdvanceTo(2.0)
-    sc = station.GetMyContextFromRoot(ctx)
-    fz = []
-    for t in np.arange(2.1, 3.0001, 0.1):
-        sim.AdvanceTo(t)
-        fz.append(station.GetOutputPort("ft.wrench_T").Eval(sc)[2])
-    assert np.all(np.abs(np.array(fz) - 10.0) < 0.5)
+    assert np.all(np.abs(_press_fz(diagram, station) - 10.0) < 0.5)
     with pytest.raises(ScenarioError, match="arm_implicit_pd"):
         load_scenario("sim", overrides=["arm_implicit_pd=true",
                                         "plant_config.discrete_contact_approximation=tamsi"])

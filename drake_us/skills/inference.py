@@ -28,6 +28,7 @@ from drake_us.skills.kernels import (
     FEATURE_LINEAR,
     FEATURE_PRENORM,
     FEATURE_READOUT,
+    _layer_norm_into,
     mae_feature_one,
 )
 from drake_us.skills.mae_config import MaeConfig
@@ -44,7 +45,6 @@ from drake_us.skills.patches import (
 #: Per-block arrays, in this order (``block{i}.{name}`` in ``encoder.npz``).
 BLOCK_ARRAYS = ("norm1_g", "norm1_b", "w_qkv", "b_qkv", "w_proj", "b_proj",
                 "norm2_g", "norm2_b", "w_fc1", "b_fc1", "w_fc2", "b_fc2")
-_EPS = 1e-6
 
 
 class InferenceError(ValueError):
@@ -63,21 +63,9 @@ def _gelu_(x: np.ndarray) -> None:
 @njit(cache=True, nogil=True)
 def _layer_norm(x: np.ndarray, g: np.ndarray, b: np.ndarray) -> np.ndarray:
     """LayerNorm over the last axis (biased variance, eps 1e-6, as torch), any leading shape."""
-    d = x.shape[-1]
-    xs = x.reshape(-1, d)
+    xs = x.reshape(-1, x.shape[-1])
     out = np.empty_like(xs)
-    for r in range(xs.shape[0]):
-        mu = 0.0
-        for j in range(d):
-            mu += xs[r, j]
-        mu /= d
-        var = 0.0
-        for j in range(d):
-            c = xs[r, j] - mu
-            var += c * c
-        inv = 1.0 / math.sqrt(var / d + _EPS)
-        for j in range(d):
-            out[r, j] = (xs[r, j] - mu) * inv * g[j] + b[j]
+    _layer_norm_into(xs, g, b, out)
     return out.reshape(x.shape)
 
 

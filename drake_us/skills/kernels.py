@@ -82,6 +82,17 @@ def _matmul_bias(x, wt, b, out):
 
 
 @njit(**_JIT)
+def _logsumexp(a, mx):
+    """``log(sum(exp(a)))`` of a 1-D array given its maximum ``mx`` (0 if it is not finite)."""
+    if not np.isfinite(mx):
+        mx = 0.0
+    tot = 0.0
+    for c in range(a.size):
+        tot += math.exp(a[c] - mx)
+    return math.log(tot) + mx
+
+
+@njit(**_JIT)
 def _layer_norm_into(x, g, b, out):
     """LayerNorm of each row of ``x [n, d]`` into ``out`` (statistics in float64, eps 1e-6)."""
     n, d = x.shape
@@ -324,12 +335,7 @@ def gmm_policy_step(x, in_mean, in_scale, s_all, s_const, const, cond_flat, loo_
             m2[c] = q
             if logp[c] > mx:
                 mx = logp[c]
-        if not np.isfinite(mx):
-            mx = 0.0
-        tot = 0.0
-        for c in range(k):
-            tot += math.exp(logp[c] - mx)
-        log_marg = math.log(tot) + mx
+        log_marg = _logsumexp(logp, mx)
         for c in range(k):
             h[c] = math.exp(logp[c] - log_marg)
         # conditional mean and covariance of the mixture
@@ -377,12 +383,7 @@ def gmm_policy_step(x, in_mean, in_scale, s_all, s_const, const, cond_flat, loo_
             lls[c] = log_w[c] - 0.5 * (m2[c] + dim * LOG_2PI + logdet[c])
             if lls[c] > lmx:
                 lmx = lls[c]
-        if not np.isfinite(lmx):
-            lmx = 0.0
-        tot = 0.0
-        for c in range(k):
-            tot += math.exp(lls[c] - lmx)
-        loglik[row] = math.log(tot) + lmx
+        loglik[row] = _logsumexp(lls, lmx)
         comp[row] = near
         maha[row] = math.sqrt(m2[near])
         stable[row] = m2[near] <= r2
