@@ -168,9 +168,9 @@ def main() -> None:
     sel_test = np.linspace(0, nt - 1, min(nt, args.test_frames)).astype(np.int64)
     W, Wt = canonical_w(tr.w[sel_nodes]), canonical_w(te.w[sel_test])
     imgs_nodes, imgs_test = tr.images[sel_nodes], te.images[sel_test]
-    fixed = select_fixed_indices(tr.images, 40, method=args.fixed_method, seed=args.seed,
-                                 w=canonical_w(tr.w), groups=tr.episode)
     wc = canonical_w(tr.w)
+    fixed = select_fixed_indices(tr.images, 40, method=args.fixed_method, seed=args.seed,
+                                 w=wc, groups=tr.episode)
     targets = (wc - wc.mean(0)) / np.where(wc.std(0) > 1e-9, wc.std(0), 1.0)
     mean_w = canonical_w(wc.mean(0)[None])
     base = {"task": args.task, "train_frames": int(n), "test_frames_used": int(sel_test.size),

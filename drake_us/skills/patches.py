@@ -164,8 +164,9 @@ def knn_patch_selection(images: NDArray[np.uint8], w: NDArray, groups: NDArray,
     fit_i = fit_i[np.linspace(0, fit_i.size - 1, min(fit_i.size, max_fit)).astype(np.int64)]
     val_i = val_i[np.linspace(0, val_i.size - 1, min(val_i.size, max_val)).astype(np.int64)]
     k = min(k, fit_i.size)
-    sd = w[fit_i].std(0)
-    wz = (w - w[fit_i].mean(0)) / np.where(sd > 1e-9, sd, 1.0)
+    mu, sd = w[fit_i].mean(0), w[fit_i].std(0)
+    sd = np.where(sd > 1e-9, sd, 1.0)
+    wf, wq = (w[fit_i] - mu) / sd, (w[val_i] - mu) / sd  # the standardised w
 
     def cells(i: NDArray) -> NDArray[np.float32]:  # [m, 64, 16] block means per patch
         x = imgs[i].reshape(-1, GRID, 4, 7, GRID, 4, 7).mean(axis=(3, 6), dtype=np.float32)
@@ -177,7 +178,6 @@ def knn_patch_selection(images: NDArray[np.uint8], w: NDArray, groups: NDArray,
          - 2.0 * np.einsum("qpc,fpc->pqf", a, b, optimize=True))
     np.maximum(d, 0.0, out=d)
     total = d.sum(0)
-    wf, wq = wz[fit_i], wz[val_i]
     keep = list(range(NUM_PATCHES))
     while len(keep) > num_kept:
         best, best_err = -1, np.inf

@@ -235,11 +235,11 @@ def _train_encoder(images, w, episode, mae_config, mae_train, mae_max_images, fi
     if mae_max_images is not None and n > mae_max_images:
         sel = np.linspace(0, n - 1, mae_max_images).astype(np.int64)
     # The inference patch set is chosen first: the auxiliary head trains on its feature.
+    wc = canonical_w(w)
     fixed = select_fixed_indices(images, mae_config.num_kept, method=fixed_patches,
-                                 seed=mae_train.seed, w=canonical_w(w), groups=episode)
+                                 seed=mae_train.seed, w=wc, groups=episode)
     targets = None
     if mae_config.aux_weight > 0:
-        wc = canonical_w(w)
         sd = wc.std(0)
         targets = ((wc - wc.mean(0)) / np.where(sd > 1e-9, sd, 1.0))[sel]
     model, history = train_mae(images[sel], mae_config, mae_train, checkpoint_dir=checkpoint_dir,

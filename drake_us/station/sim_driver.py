@@ -87,6 +87,11 @@ def plant_pd_gains(controller_plant: MultibodyPlant, q0: np.ndarray,
     return kp * m, kd * m
 
 
+def _law_rows(kp: np.ndarray, kd: np.ndarray, ki: np.ndarray) -> np.ndarray:
+    """The PID law's matrix on [x_d (2n), x (2n), z (n)]: kp (q_d − q) + kd (v_d − v) + ki z."""
+    return np.hstack([np.diag(kp), np.diag(kd), -np.diag(kp), -np.diag(kd), np.diag(ki)])
+
+
 class DiscreteSimIiwaDriver(Diagram):
     """``SimIiwaDriver``'s ports and law, discrete (see the module docstring).
 
@@ -134,8 +139,7 @@ class DiscreteSimIiwaDriver(Diagram):
         b.Connect(interp.GetOutputPort("state"), mux.get_input_port(0))
         b.ConnectInput("state", mux.get_input_port(1))
         zeros = np.zeros((n, n))
-        pid = np.hstack([np.diag(kp), np.diag(kd), -np.diag(kp), -np.diag(kd), np.diag(ki)])
-        law = b.AddNamedSystem("pid_law", MatrixGain(pid))
+        law = b.AddNamedSystem("pid_law", MatrixGain(_law_rows(kp, kd, ki)))
         b.Connect(mux.get_output_port(), law.get_input_port())
         error = b.AddNamedSystem("position_error", MatrixGain(
             np.hstack([eye, zeros, -eye, zeros, zeros])))
@@ -153,8 +157,8 @@ class DiscreteSimIiwaDriver(Diagram):
             # on top of the actuation: the actuation is the law's torque less that PD part at
             # the present state, so the two agree at the present state.
             Kp, Kd = (np.asarray(g, dtype=float) for g in plant_pd_gains)
-            pd = b.AddNamedSystem("plant_pd_part", MatrixGain(
-                -np.hstack([np.diag(Kp), np.diag(Kd), -np.diag(Kp), -np.diag(Kd), zeros])))
+            pd = b.AddNamedSystem("plant_pd_part",
+                                  MatrixGain(-_law_rows(Kp, Kd, np.zeros(n))))
             b.Connect(mux.get_output_port(), pd.get_input_port())
             b.ExportOutput(interp.GetOutputPort("state"), "desired_state")
 
