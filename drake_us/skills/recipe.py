@@ -12,21 +12,25 @@ from __future__ import annotations
 from drake_us.skills.mae import MaeConfig
 from drake_us.skills.training import MaeTrainConfig
 
-# The MAE with the auxiliary w head (weight 1; training-only, on the feature of the fixed
-# inference patch set, which is also the training mask: one encoder pass), its 40-D feature the
-# channel sum after the final LayerNorm (the norm's learned scale makes that sum a learned
-# linear read-out), 6 epochs on 16,000 frames (1500 steps). Measured against the earlier
-# recipe (pure MAE, random masks, 4 epochs on 4000 frames) on the benchmark's intra-patient
-# task: GMM 3 sigma 11.04 deg / 1.81 N against 12.60 deg / 1.81 N (docs/skills.md, ablations).
-MAE_RECIPE = MaeConfig(embed_dim=64, depth=2, num_heads=4, decoder_dim=64, decoder_depth=1,
-                       decoder_heads=4, feature="postnorm", aux_weight=1.0, train_mask="fixed",
-                       augment=0.0)
-MAE_TRAIN_RECIPE = MaeTrainConfig(epochs=6, batch_size=64, lr=1e-3)
+# The MAE with the auxiliary w head (training-only, on the feature of the fixed inference patch
+# set, which is also the training mask: one encoder pass; the quaternion's four entries weigh 3
+# against the wrench's six), width 128, its 40-D feature one learned linear read-out of the 40
+# normed tokens (``feature="linear"``), 12 epochs on 16,000 frames (3000 steps). Measured on the
+# benchmark through the evaluation harness against the k-NN-on-pixels reference
+# (docs/skills.md, "The linear read-out, the patch set and the GMM's covariance floor";
+# docs/results.md). The earlier recipe (width 64, channel sum after the norm, variance patches,
+# 6 epochs, covariance floor 1e-3) reached 11.0 deg against the reference's 8.2 deg.
+MAE_RECIPE = MaeConfig(embed_dim=128, depth=2, num_heads=4, decoder_dim=64, decoder_depth=1,
+                       decoder_heads=4, feature="linear", aux_weight=1.0, aux_pose_weight=3.0,
+                       train_mask="fixed", augment=0.0)
+MAE_TRAIN_RECIPE = MaeTrainConfig(epochs=12, batch_size=64, lr=1e-3)
 # How the 40 inference patches are chosen (drake_us.skills.patches.select_fixed_indices):
-# ``variance`` (the most varying patches); ``knn`` (backward elimination by k-NN validation
-# error on held-out training demonstrations) is measured in docs/skills.md.
-FIXED_PATCHES = "variance"
-GMM_REG_COVAR = 1e-3  # covariance floor of the GMM in the standardised space
+# ``knn`` -- backward elimination by k-NN validation error of w on held-out training
+# demonstrations -- keeps the deep rows that ``variance`` (the most varying patches) drops.
+FIXED_PATCHES = "knn"
+# The covariance floor of the GMM in the standardised space. At 1e-3, 7-13 % of test predictions
+# fall outside every 3-sigma region and adaptation costs 0.3-1.7 deg; at 0.1 it is rare and free.
+GMM_REG_COVAR = 0.1
 MAE_MAX_IMAGES: int | None = 16000  # evenly spaced training frames the MAE sees (None: all)
 GMM_N_INIT = 1  # EM starts of the GMM (K = 16 full covariances)
 GMM_MAX_NODES: int | None = 20000  # evenly spaced nodes the GMMs and the MC are fitted on
