@@ -146,3 +146,19 @@ def test_policy_kernel_refuses_non_finite_features_by_name():
         pol.predict(v)
     with pytest.raises(PolicyError, match=r"row 1, column 3"):
         pol.predict(np.concatenate([V[:1], v]))
+
+
+def test_erf_rational_is_erf_to_float32_rounding():
+    import math
+
+    from drake_us.skills.kernels import erf_rational, gelu_inplace
+
+    xs = np.concatenate([np.linspace(-9.0, 9.0, 20001), [0.0, 1e-12, -1e-12, 4.0, -4.0, 50.0]])
+    err = max(abs(erf_rational(float(v)) - math.erf(v)) for v in xs)
+    assert err < 2e-8
+    assert erf_rational(0.0) == 0.0 and erf_rational(-1.0) == -erf_rational(1.0)
+    x = np.linspace(-8.0, 8.0, 4 * 257, dtype=np.float32).reshape(4, 257)
+    ref = np.array([[0.5 * float(v) * (1.0 + math.erf(float(v) / math.sqrt(2.0))) for v in r]
+                    for r in x], np.float32)
+    gelu_inplace(x)
+    np.testing.assert_allclose(x, ref, rtol=0, atol=1e-6)

@@ -3,20 +3,19 @@
 ``NumpyMaeEncoder`` runs the arithmetic of ``MaeEncoder.feature_one``'s fast path (pre-arranged
 weights: transposed, the fixed patches' position code and the 1/255 pixel scale folded into the
 patch embedding) with numpy float32 matrix products, and GELU (the exact, erf form, as
-``torch.nn.functional.gelu``) in a small numba kernel; ``feature_one`` (one image, the control
-loop's call) runs the same float32 arithmetic as one compiled kernel
-(``drake_us.skills.kernels.mae_feature_one``). It agrees with the torch module to float32
-rounding (``tests/test_skills_inference.py``) and is what a model directory's ``encoder.npz``
-holds, so loading a model for the control loop needs neither torch nor its ~3 s import; the
-torch ``MaskedAutoencoder`` is loaded from ``encoder.pt`` only when asked for (``.model``:
-training, saving).
+``torch.nn.functional.gelu``; erf as a rational function to 1.4e-8) in a small numba kernel;
+``feature_one`` (one image, the control loop's call) runs the same float32 arithmetic as one
+compiled kernel (``drake_us.skills.kernels.mae_feature_one``). It agrees with the torch module
+to float32 rounding (``tests/test_skills_inference.py``) and is what a model directory's
+``encoder.npz`` holds, so loading a model for the control loop needs neither torch nor its
+~3 s import; the torch ``MaskedAutoencoder`` is loaded from ``encoder.pt`` only when asked for
+(``.model``: training, saving).
 
 Shapes: ``n`` kept patches (40), width ``d``, ``h`` heads; images ``[224, 224]`` uint8.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any
 
@@ -29,6 +28,7 @@ from drake_us.skills.kernels import (
     FEATURE_PRENORM,
     FEATURE_READOUT,
     _layer_norm_into,
+    erf_rational,
     mae_feature_one,
 )
 from drake_us.skills.mae_config import MaeConfig
@@ -53,11 +53,12 @@ class InferenceError(ValueError):
 
 @njit(cache=True, nogil=True)
 def _gelu_(x: np.ndarray) -> None:
-    """In place: ``x · Φ(x)`` with the normal CDF through ``erf`` (torch's exact GELU)."""
+    """In place: ``x · Φ(x)`` with the normal CDF through ``erf`` (torch's exact GELU; ``erf``
+    the kernels' ``erf_rational``, 1.4e-8 from ``math.erf``, as the one-image kernel)."""
     flat = x.reshape(-1)
     for i in range(flat.size):
-        v = flat[i]
-        flat[i] = 0.5 * v * (1.0 + math.erf(v * 0.7071067811865476))
+        v = np.float64(flat[i])
+        flat[i] = 0.5 * v * (1.0 + erf_rational(v * 0.7071067811865476))
 
 
 @njit(cache=True, nogil=True)

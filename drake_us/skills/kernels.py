@@ -81,6 +81,42 @@ def _matmul_bias(x, wt, b, out):
             out[i, j] = a + b[j]
 
 
+#: ``erf(x) ≈ x · P(x²) / Q(x²)`` for ``|x| <= 4`` (clamped beyond: ``1 - erf(4) < 2e-8``),
+#: fitted by iterated linearised least squares (``benchmarks/fit_erf.py``); the largest absolute
+#: error over the real line is 1.4e-8, below float32's rounding of the GELU it feeds. Unlike
+#: ``math.erf`` (a libm call per element) it is plain arithmetic, which LLVM vectorises.
+_ERF_P = (1.1283791810266175e+00, 1.8467766178127526e-01, 5.4353345825256388e-02,
+          3.8415650965286088e-03, 3.8376899049230107e-04, 4.8094082491130508e-06,
+          -1.3811245591632826e-08)
+_ERF_Q = (1.0, 4.9699985905823685e-01, 1.1383503021790943e-01, 1.5461166061970632e-02,
+          1.3114626353516892e-03, 6.4285472792530683e-05)
+
+
+@njit(**_JIT)
+def erf_rational(x):
+    """``erf(x)`` (float64) to 1.4e-8 absolute: the rational form above."""
+    z = min(max(x, -4.0), 4.0)
+    u = z * z
+    p = _ERF_P[6]
+    for c in range(5, -1, -1):
+        p = p * u + _ERF_P[c]
+    q = _ERF_Q[5]
+    for c in range(4, -1, -1):
+        q = q * u + _ERF_Q[c]
+    return z * p / q
+
+
+@njit(**_JIT)
+def gelu_inplace(x):
+    """In place on a float32 array ``[n, m]``: ``x · Φ(x)``, torch's exact (erf) GELU, with
+    ``erf_rational`` in float64."""
+    n, m = x.shape
+    for i in range(n):
+        for j in range(m):
+            v = np.float64(x[i, j])
+            x[i, j] = 0.5 * v * (1.0 + erf_rational(v * 0.7071067811865476))
+
+
 @njit(**_JIT)
 def _logsumexp(a, mx):
     """``log(sum(exp(a)))`` of a 1-D array given its maximum ``mx`` (0 if it is not finite)."""
@@ -198,10 +234,7 @@ def mae_feature_one(image, patch_r0, patch_c0, patch_size, we_t, be, g1, b1, wqk
                 h[i, j] = tmp[i, j] + h[i, j]
         _layer_norm_into(h, g2[blk], b2[blk], y)
         _matmul_bias(y, w1_t[blk], bb1[blk], mlp)
-        for i in range(n):
-            for j in range(hidden):
-                v = mlp[i, j]
-                mlp[i, j] = 0.5 * v * (1.0 + math.erf(v * 0.7071067811865476))
+        gelu_inplace(mlp)
         _matmul_bias(mlp, w2_t[blk], bb2[blk], tmp)
         for i in range(n):
             for j in range(d):
