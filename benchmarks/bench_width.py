@@ -1,6 +1,7 @@
 """Speed of the encoder at the paper's token width (784) against the recipe's (not a test).
 
-Batch-one feature time (``MaeEncoder.feature_one``, one torch and one BLAS thread) and MAE
+Batch-one feature time (``MaeEncoder.feature_one`` in torch and the compiled numpy kernel the
+control loop runs, ``NumpyMaeEncoder.feature_one``; one torch and one BLAS thread) and MAE
 training throughput (images/s at batch 32, two threads, the recipe's auxiliary head) for encoder
 widths and depths on generated images. Speed does not depend on the weights, so the models are
 not trained to convergence; see docs/skills.md for the accuracy ablations.
@@ -21,6 +22,7 @@ import torch
 from threadpoolctl import threadpool_limits
 
 from drake_us.skills import recipe
+from drake_us.skills.inference import NumpyMaeEncoder
 from drake_us.skills.mae import MaeEncoder, MaskedAutoencoder
 from drake_us.skills.patches import select_fixed_indices
 from drake_us.skills.synthetic import make_demo_data
@@ -66,7 +68,16 @@ def main() -> None:
                 t0 = time.perf_counter()
                 enc.feature_one(images[i % 256])
                 lat.append(time.perf_counter() - t0)
+            fast = NumpyMaeEncoder.from_encoder(enc)
+            for i in range(20):
+                fast.feature_one(images[i])
+            lat_k = []
+            for i in range(args.frames):
+                t0 = time.perf_counter()
+                fast.feature_one(images[i % 256])
+                lat_k.append(time.perf_counter() - t0)
         rows.append({"embed_dim": dim, "depth": depth, "heads": heads, "encoder_params": params,
+                     "kernel_feature_one_us_median": 1e6 * float(np.median(lat_k)),
                      "feature_one_us_median": 1e6 * float(np.median(lat)),
                      "feature_one_us_p10": 1e6 * float(np.quantile(lat, 0.1)),
                      "train_images_per_s": 32 / float(np.median(ts))})
