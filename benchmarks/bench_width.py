@@ -28,6 +28,18 @@ from drake_us.skills.patches import select_fixed_indices
 from drake_us.skills.synthetic import make_demo_data
 
 
+def _latencies(feature_one, images: np.ndarray, frames: int) -> list[float]:
+    """Wall seconds of ``frames`` batch-one calls, after 20 warm-up calls."""
+    for i in range(20):
+        feature_one(images[i])
+    lat = []
+    for i in range(frames):
+        t0 = time.perf_counter()
+        feature_one(images[i % len(images)])
+        lat.append(time.perf_counter() - t0)
+    return lat
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -61,21 +73,9 @@ def main() -> None:
         enc = MaeEncoder(model.eval(), fixed)
         torch.set_num_threads(1)
         with threadpool_limits(limits=1, user_api="blas"):
-            for i in range(20):
-                enc.feature_one(images[i])
-            lat = []
-            for i in range(args.frames):
-                t0 = time.perf_counter()
-                enc.feature_one(images[i % 256])
-                lat.append(time.perf_counter() - t0)
-            fast = NumpyMaeEncoder.from_encoder(enc)
-            for i in range(20):
-                fast.feature_one(images[i])
-            lat_k = []
-            for i in range(args.frames):
-                t0 = time.perf_counter()
-                fast.feature_one(images[i % 256])
-                lat_k.append(time.perf_counter() - t0)
+            lat = _latencies(enc.feature_one, images, args.frames)
+            lat_k = _latencies(NumpyMaeEncoder.from_encoder(enc).feature_one, images,
+                               args.frames)
         rows.append({"embed_dim": dim, "depth": depth, "heads": heads, "encoder_params": params,
                      "kernel_feature_one_us_median": 1e6 * float(np.median(lat_k)),
                      "feature_one_us_median": 1e6 * float(np.median(lat)),
