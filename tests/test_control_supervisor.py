@@ -407,3 +407,48 @@ def test_commands_are_always_safe_and_faults_latch(ticks):
         if faulted:
             assert sup.state.fault != Fault.NONE
             assert sup.state.phase in (Phase.HOLD, Phase.RETRACT, Phase.DONE)
+
+
+def _beam_tilt_deg(q):
+    from drake_us.geometry import quat_to_matrix
+
+    return float(np.degrees(np.arccos(np.clip(quat_to_matrix(q)[2, 2], -1.0, 1.0))))
+
+
+def test_limit_tilt_shortens_the_swing_and_keeps_the_turn_about_the_beam():
+    from drake_us.control.supervisor import limit_tilt
+    from drake_us.geometry import quat_multiply, quat_to_matrix
+
+    rng = np.random.default_rng(3)
+    lim = np.radians(40.0)
+    for _ in range(200):
+        q = rng.standard_normal(4)
+        q /= np.linalg.norm(q)
+        r = limit_tilt(q, lim)
+        assert abs(np.linalg.norm(r) - 1.0) < 1e-12 and r[0] >= 0
+        t_q, t_r = _beam_tilt_deg(q), _beam_tilt_deg(r)
+        if t_q <= 40.0:
+            assert np.allclose(r, q if q[0] >= 0 else -q, atol=1e-12)  # within: unchanged
+            continue
+        assert t_r == pytest.approx(40.0, abs=1e-6)
+        zq, zr = quat_to_matrix(q)[:, 2], quat_to_matrix(r)[:, 2]  # same tilt direction
+        assert np.degrees(np.arctan2(zq[1], zq[0])) == pytest.approx(
+            np.degrees(np.arctan2(zr[1], zr[0])), abs=1e-6)
+    # a pure turn about the beam composed with a 70 deg swing: the turn survives
+    turn = quat_from_axis_angle([0.0, 0.0, 1.0], 1.2)
+    swing = quat_from_axis_angle([np.cos(0.4), np.sin(0.4), 0.0], np.radians(70.0))
+    r = limit_tilt(quat_multiply(swing, turn), lim)
+    want = quat_multiply(quat_from_axis_angle([np.cos(0.4), np.sin(0.4), 0.0], lim), turn)
+    assert np.allclose(r, want if want[0] >= 0 else -want, atol=1e-12)
+
+
+def test_max_tilt_limits_the_policy_target_in_scan_only_when_set():
+    tilted = quat_from_axis_angle([1.0, 0.0, 0.0], np.radians(60.0))
+    for lim, want in ((None, 60.0), (40.0, 40.0)):
+        sup, t = _to_scan(SupervisorConfig(align_duration=3.0, max_tilt_deg=lim))
+        cmd = sup.update(_inp(t, 5.0, policy_q=tilted))
+        assert sup.state.phase == Phase.SCAN
+        assert _beam_tilt_deg(cmd.q_SP_target) == pytest.approx(want, abs=1e-6)
+    for bad in (0.0, 90.0, -5.0, float("nan")):
+        with pytest.raises(ValueError, match="max_tilt_deg"):
+            SupervisorConfig(max_tilt_deg=bad)

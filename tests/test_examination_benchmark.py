@@ -140,3 +140,10 @@ def test_named_model_policies_get_their_own_colours():
     cols = policy_colours(pols)
     assert len(set(cols.values())) == len(pols)
     assert cols["skill"] == COLOURS["skill"] and cols["skill:a"] not in COLOURS.values()
+
+
+def test_set_overrides_reach_every_episode_and_bad_ones_are_refused(tmp_path):
+    plan = make_plan("tiny", overrides=["controller.supervisor.max_tilt_deg=40"])
+    assert all(e.overrides[-1] == "controller.supervisor.max_tilt_deg=40" for e in plan.episodes)
+    with pytest.raises(BenchmarkError, match="--set 'tilt': expected KEY=VALUE"):
+        make_plan("tiny", overrides=["tilt"])

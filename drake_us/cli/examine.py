@@ -63,6 +63,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--demos-data", default=None,
                    help="demonstrations for the w distance and the pictures (default "
                         "data/benchmark.h5 if present)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="scenario override for every episode (repeatable), e.g. "
+                        "controller.supervisor.max_tilt_deg=40")
     p.add_argument("--no-pictures", action="store_true", help="no pictures, no traces.npz")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
@@ -94,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
         plan = make_plan(args.preset, policies=policies, seed=args.seed,
                          volunteers=args.volunteers, cases=args.cases, scan_s=args.scan_s,
                          model_dir=args.model, demos_data=args.demos_data,
-                         trace=not args.no_pictures, models=args.models)
+                         trace=not args.no_pictures, models=args.models,
+                         overrides=args.overrides)
     except BenchmarkError as e:
         raise CliError(str(e)) from None
     n = len(plan.episodes)

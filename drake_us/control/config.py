@@ -252,6 +252,12 @@ class SupervisorConfig:
     #: (STALE_FT): a live sensor's noise never repeats them. null: not checked (noise-free
     #: test sensors); the scan controller's default is 0.1 s (``ScanControllerConfig``).
     ft_stuck_time: typing.Optional[float] = None  # noqa: UP045 - read by pydrake's loader
+    #: Largest tilt of a policy's orientation target in SCAN: the angle between the beam axis
+    #: z_P and the scan frame's z_S (deg). A target beyond it is rotated back along the great
+    #: circle to the limit, its turn about the beam kept (``limit_tilt``); null: not limited.
+    #: The demonstrations tilt the beam at most 35° (``placements_fc.h5``, docs/examination.md);
+    #: a relative skill that integrates a biased rotation otherwise lays the probe on its side.
+    max_tilt_deg: typing.Optional[float] = None  # noqa: UP045 - read by pydrake's loader
     hold_duration: float = 0.5
     retract_speed: float = 0.02
     retract_clear_time: float = 0.5
@@ -272,6 +278,8 @@ class SupervisorConfig:
             bad.append("align_force < force_limit - force_margin")
         if self.ft_stuck_time is not None and not self.ft_stuck_time > 0:
             bad.append("ft_stuck_time (> 0 or null)")
+        if self.max_tilt_deg is not None and not 0 < self.max_tilt_deg < 90:
+            bad.append("max_tilt_deg (in (0, 90) deg or null)")
         if bad:
             raise ValueError(f"SupervisorConfig: invalid {', '.join(bad)}")
 

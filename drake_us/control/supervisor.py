@@ -325,6 +325,41 @@ def supervisor_step(
     return state, _command(state, inp, cfg), event
 
 
+def limit_tilt(q_SP: NDArray[np.float64], max_tilt_rad: float) -> NDArray[np.float64]:
+    """``q_SP`` (unit, w x y z) with the beam axis z_P tilted at most ``max_tilt_rad`` from z_S.
+
+    Swing-twist about z: ``q = swing ⊗ twist`` with ``twist`` the turn about z_P and ``swing``
+    the rotation taking z_S to z_P (about an axis in the x_S-y_S plane); a swing beyond the limit
+    is shortened to it, the twist kept. Canonical (w >= 0) on return.
+    """
+    w, x, y, z = (float(v) for v in q_SP)
+    tn = math.hypot(w, z)
+    if tn < 1e-12:  # a half turn about an axis in the x-y plane: no twist defined, keep x-y
+        twist = np.array([1.0, 0.0, 0.0, 0.0])
+    else:
+        twist = np.array([w / tn, 0.0, 0.0, z / tn])
+    # swing = q ⊗ twist⁻¹
+    tw, tz = twist[0], twist[3]
+    sw = w * tw + z * tz
+    sx = x * tw - y * tz
+    sy = y * tw + x * tz
+    sz = z * tw - w * tz  # zero up to rounding
+    angle = 2.0 * math.atan2(math.hypot(sx, sy, sz), abs(sw))
+    if angle <= max_tilt_rad:
+        return unit_canonical(np.array([w, x, y, z]))
+    sgn = 1.0 if sw >= 0 else -1.0
+    n = math.hypot(sx, sy)
+    half = 0.5 * max_tilt_rad
+    swing = np.array([math.cos(half), sgn * sx / n * math.sin(half),
+                      sgn * sy / n * math.sin(half), 0.0])
+    a, b = swing, twist
+    q = np.array([a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+                  a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+                  a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+                  a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]])
+    return unit_canonical(q)
+
+
 def _command(
     state: SupervisorState, inp: SupervisorInputs, cfg: SupervisorConfig
 ) -> ControlCommand:
@@ -333,6 +368,8 @@ def _command(
         _norm(inp.policy_quat) > 1e-9
     ):
         q = unit_canonical(np.asarray(inp.policy_quat, dtype=np.float64).reshape(4))
+        if cfg.max_tilt_deg is not None:
+            q = limit_tilt(q, math.radians(cfg.max_tilt_deg))
         fz = min(max(float(inp.policy_fz), cfg.contact_force), cfg.force_limit - cfg.force_margin)
         return ControlCommand(ph, state.fault, q, fz, None)
     hold_q = np.array(state.hold_quat)

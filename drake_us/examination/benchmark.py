@@ -225,9 +225,13 @@ def make_plan(preset: Preset | str, *, policies: Sequence[str] | None = None, se
               volunteers: Sequence[int] | None = None, cases: Sequence[int] | None = None,
               scan_s: float | None = None, model_dir: str | Path | None = None,
               demos_data: str | Path | None = None, trace: bool = True,
-              models: dict[str, str | Path] | None = None) -> Plan:
+              models: dict[str, str | Path] | None = None,
+              overrides: Sequence[str] = ()) -> Plan:
     """The episodes of ``preset`` (options override its fields), placements drawn and checked
     for reach (Drake IK) here: volunteer-major, then case, then policy.
+
+    ``overrides``: ``KEY=VALUE`` scenario overrides (``--set``) after the preset's own, for
+    every episode (e.g. ``controller.supervisor.max_tilt_deg=40``).
 
     ``models``: named model directories; a policy ``skill:NAME`` (or ``mc:NAME``) runs the
     skill (MC) of ``models[NAME]``, so several models sit side by side in one run; plain
@@ -262,7 +266,11 @@ def make_plan(preset: Preset | str, *, policies: Sequence[str] | None = None, se
     if model_dir is not None and not Path(model_dir).is_dir():
         raise BenchmarkError(f"--model {model_dir}: no such model directory")
     demos = _demos_path(demos_data)
-    p = replace(p, policies=pols, volunteers=vols, cases=cs, scan_s=scan)
+    for o in overrides:
+        if not isinstance(o, str) or "=" not in o or not o.partition("=")[0].strip():
+            raise BenchmarkError(f"--set {o!r}: expected KEY=VALUE")
+    p = replace(p, policies=pols, volunteers=vols, cases=cs, scan_s=scan,
+                overrides=(*p.overrides, *overrides))
     plan = Plan(p, int(seed))
     for v in vols:
         try:
