@@ -47,6 +47,7 @@ from numpy.typing import NDArray
 
 from drake_us.control.config import SupervisorConfig
 from drake_us.control.kernels import unit_canonical
+from drake_us.geometry import quat_conjugate, quat_from_axis_angle, quat_multiply
 
 FloatArray = NDArray[np.float64]
 
@@ -332,32 +333,16 @@ def limit_tilt(q_SP: NDArray[np.float64], max_tilt_rad: float) -> NDArray[np.flo
     the rotation taking z_S to z_P (about an axis in the x_S-y_S plane); a swing beyond the limit
     is shortened to it, the twist kept. Canonical (w >= 0) on return.
     """
-    w, x, y, z = (float(v) for v in q_SP)
-    tn = math.hypot(w, z)
-    if tn < 1e-12:  # a half turn about an axis in the x-y plane: no twist defined, keep x-y
-        twist = np.array([1.0, 0.0, 0.0, 0.0])
-    else:
-        twist = np.array([w / tn, 0.0, 0.0, z / tn])
-    # swing = q ⊗ twist⁻¹
-    tw, tz = twist[0], twist[3]
-    sw = w * tw + z * tz
-    sx = x * tw - y * tz
-    sy = y * tw + x * tz
-    sz = z * tw - w * tz  # zero up to rounding
-    angle = 2.0 * math.atan2(math.hypot(sx, sy, sz), abs(sw))
-    if angle <= max_tilt_rad:
-        return unit_canonical(np.array([w, x, y, z]))
-    sgn = 1.0 if sw >= 0 else -1.0
-    n = math.hypot(sx, sy)
-    half = 0.5 * max_tilt_rad
-    swing = np.array([math.cos(half), sgn * sx / n * math.sin(half),
-                      sgn * sy / n * math.sin(half), 0.0])
-    a, b = swing, twist
-    q = np.array([a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-                  a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-                  a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-                  a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]])
-    return unit_canonical(q)
+    q = unit_canonical(np.asarray(q_SP, dtype=np.float64))
+    tn = math.hypot(q[0], q[3])
+    # a half turn about an axis in the x-y plane has no twist: keep none
+    twist = np.array([q[0] / tn, 0.0, 0.0, q[3] / tn]) if tn >= 1e-12 else \
+        np.array([1.0, 0.0, 0.0, 0.0])
+    swing = quat_multiply(q, quat_conjugate(twist))  # z component zero up to rounding
+    if 2.0 * math.atan2(math.hypot(*swing[1:]), abs(swing[0])) <= max_tilt_rad:
+        return q
+    axis = np.sign(swing[0] or 1.0) * np.array([swing[1], swing[2], 0.0])
+    return unit_canonical(quat_multiply(quat_from_axis_angle(axis, max_tilt_rad), twist))
 
 
 def _command(

@@ -28,7 +28,7 @@ from drake_us.skills.kernels import (
     FEATURE_PRENORM,
     FEATURE_READOUT,
     _layer_norm_into,
-    erf_rational,
+    gelu_inplace,
     mae_feature_one,
 )
 from drake_us.skills.mae_config import MaeConfig
@@ -53,12 +53,8 @@ class InferenceError(ValueError):
 
 @njit(cache=True, nogil=True)
 def _gelu_(x: np.ndarray) -> None:
-    """In place: ``x · Φ(x)`` with the normal CDF through ``erf`` (torch's exact GELU; ``erf``
-    the kernels' ``erf_rational``, 1.4e-8 from ``math.erf``, as the one-image kernel)."""
-    flat = x.reshape(-1)
-    for i in range(flat.size):
-        v = np.float64(flat[i])
-        flat[i] = 0.5 * v * (1.0 + erf_rational(v * 0.7071067811865476))
+    """In place, any shape (C-contiguous): ``kernels.gelu_inplace``, torch's exact GELU."""
+    gelu_inplace(x.reshape(-1, x.shape[-1]))
 
 
 @njit(cache=True, nogil=True)
