@@ -15,6 +15,9 @@ iiwa_driver:
   control_mode: position_and_torque
   ext_joint_filter_tau: 0.01
   lcm_bus: default
+  # the period at which the simulated driver differentiates the position command: the
+  # controller's (at 5 ms a 10 ms command staircase makes the arm ring at 100 Hz)
+  lcm_status_period: 0.01
 patient:
   torso_length_m: 0.40
   # chord sag hint^2/(8R) = 0.35 mm at R = 0.14 m

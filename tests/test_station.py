@@ -409,3 +409,60 @@ def test_position_only_driver_has_no_torque_input():
     sim.AdvanceTo(0.2)  # holds the start pose
     q = station.GetOutputPort("iiwa.position_measured").Eval(ctx)
     np.testing.assert_allclose(q, station_start_positions(station), atol=2e-3)
+
+
+def _swinging_wrist_force(overrides: list[str]) -> np.ndarray:
+    """|f| (N) read by the station's sensor with the probe 3 cm clear of the patient while the
+    wrist joint follows a 10 ms command staircase of a 0.5 Hz, 0.6 rad swing (a scan
+    controller's command); samples every 10 ms from 0.5 to 1.5 s."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import Adder, ConstantVectorSource, Sine, ZeroOrderHold
+
+    scenario = load_scenario("ci", overrides=["ft_sensor.rate_hz=100",
+                                              "ft_sensor.noise_std=[0, 0, 0, 0, 0, 0]",
+                                              "ft_sensor.bias_drift_std=[0, 0, 0, 0, 0, 0]",
+                                              *overrides])
+    b = DiagramBuilder()
+    station = b.AddSystem(MakeScanStation(scenario, patient=make_patient(13),
+                                          renderer=_FlatRenderer()))
+    lifted, ok = solve_start_pose(make_arm_plant(), start_pose_world(13).multiply(
+        RigidTransform([0, 0, -0.03])), station_start_positions(station))
+    assert ok
+    swing = b.AddSystem(Sine(np.r_[np.zeros(4), 0.3, 0.3, 0.6], np.full(7, np.pi), np.zeros(7), 7))
+    offset = b.AddSystem(ConstantVectorSource(lifted))
+    add = b.AddSystem(Adder(2, 7))
+    hold = b.AddSystem(ZeroOrderHold(0.01, 7))
+    b.Connect(swing.get_output_port(0), add.get_input_port(0))
+    b.Connect(offset.get_output_port(), add.get_input_port(1))
+    b.Connect(add.get_output_port(), hold.get_input_port())
+    b.Connect(hold.get_output_port(), station.GetInputPort("iiwa.position"))
+    tau = b.AddSystem(ConstantVectorSource(np.zeros(7)))
+    b.Connect(tau.get_output_port(), station.GetInputPort("iiwa.feedforward_torque"))
+    diagram = b.Build()
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    sc = station.GetMyContextFromRoot(ctx)
+    out = []
+    for t in np.arange(0.5, 1.5001, 0.01):
+        sim.AdvanceTo(t)
+        out.append(np.linalg.norm(station.GetOutputPort("ft.wrench_T").Eval(sc)[:3]))
+    return np.array(out)
+
+
+def test_sensor_reads_no_force_clear_of_the_patient_while_the_arm_moves():
+    """Out of contact the reading is the probe's inertial load only: a few tenths of a newton.
+    Regression: with the driver differentiating the 10 ms commands at 5 ms and the sensor taking
+    the instantaneous value every other 5 ms step, it read a steady +1.2 N, so CONTACT_LOST
+    (0.5 N) never fired after a lift-off (docs/station.md)."""
+    f = _swinging_wrist_force([])
+    assert f.max() < 0.6, f.max()
+    # the driver's step-rate ringing (commands differentiated at 5 ms) is several newtons; the
+    # sensor's averaging over its 10 ms period takes it out of the reading
+    ringing = ["controller.period_s=0.005", "iiwa_driver.lcm_status_period=0.005"]
+    assert _swinging_wrist_force([*ringing, "ft_sensor.average=false"]).max() > 2.0
+    assert _swinging_wrist_force(ringing).max() < 0.6
+
+
+def test_driver_command_period_shorter_than_the_controllers_is_refused():
+    with pytest.raises(ScenarioError, match="iiwa_driver.lcm_status_period.*controller.period_s"):
+        load_scenario("ci", overrides=["iiwa_driver.lcm_status_period=0.005"])

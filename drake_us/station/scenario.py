@@ -77,6 +77,9 @@ def _default_iiwa_driver() -> IiwaDriver:
         control_mode="position_and_torque",
         ext_joint_filter_tau=0.01,
         lcm_bus="default",
+        # the simulated driver differentiates the position command at this period: the
+        # controller's (ScanControllerConfig.period_s), see validate_scenario
+        lcm_status_period=0.01,
     )
 
 
@@ -135,6 +138,10 @@ class FtSensorConfig:
     #: Bias random walk, standard deviation per sqrt(second) (N/√s, N·m/√s).
     bias_drift_std: list[float] = dc.field(
         default_factory=lambda: list(FTSensorModel.bias_drift_std))
+    #: Report the mean of the true wrench over each sample period, taken at the plant's steps
+    #: (the Net F/T's filtering), instead of the instantaneous value. Off, a 5 ms plant read at
+    #: 10 ms aliases the arm's step-rate oscillation into a constant offset (docs/station.md).
+    average: bool = True
 
 
 @dc.dataclass
@@ -272,6 +279,14 @@ def validate_scenario(s: Scenario, where: str = "scenario") -> Scenario:
             "sap", "similar", "lagged"):
         raise bad("arm_implicit_pd", "the plant's PD actuators need the sap, similar or lagged "
                   "discrete_contact_approximation")
+    positive("iiwa_driver.lcm_status_period", s.iiwa_driver.lcm_status_period)
+    if s.hardware is None and s.iiwa_driver.lcm_status_period < s.controller.period_s - 1e-12:
+        raise bad("iiwa_driver.lcm_status_period",
+                  f"{s.iiwa_driver.lcm_status_period:g} s is shorter than controller.period_s "
+                  f"({s.controller.period_s:g} s): the simulated driver would differentiate the "
+                  "command staircase into alternating zero and doubled velocities, a step-rate "
+                  "ringing of the arm (about 1 N at the F/T sensor); set it to "
+                  "controller.period_s")
     if s.iiwa_driver.control_mode not in IIWA_CONTROL_MODES:
         raise bad("iiwa_driver.control_mode",
                   f"{s.iiwa_driver.control_mode!r} is not one of {', '.join(IIWA_CONTROL_MODES)}")

@@ -39,6 +39,7 @@ the station and the controller (``AddFaultInjection``), tissue stiffening in the
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -182,6 +183,15 @@ def add_patient(
     )
     return PatientHandles(instance, torso, frame_S, torso_id, joint,
                           torso_spec.hydroelastic_modulus_pa, R)
+
+
+def ft_average_samples(ft_cfg, time_step: float) -> int:
+    """How many true wrenches the F/T sensor averages per sample (``FtSensor.average_samples``):
+    one per plant step within its sample period (at least 1; 1 with ``average`` off or on a
+    continuous plant)."""
+    if not ft_cfg.average or time_step <= 0:
+        return 1
+    return max(1, math.ceil(1.0 / (float(ft_cfg.rate_hz) * float(time_step)) - 1e-9))
 
 
 def add_breathing_source(builder: DiagramBuilder, amplitude_m: float, period_s: float):
@@ -332,6 +342,7 @@ def MakeScanStation(
     ft = builder.AddSystem(FtSensor(
         plant, plant.GetJointByName("ft_sensor_weld", holder), ft_cfg.rate_hz,
         ft_cfg.resolution, ft_cfg.noise_std, ft_cfg.bias_drift_std,
+        ft_average_samples(ft_cfg, scenario.plant_config.time_step),
     ))
     ft.set_name("ft_sensor")
     noise = builder.AddSystem(

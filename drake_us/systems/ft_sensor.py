@@ -9,7 +9,13 @@ accelerates it carries the probe's inertial load too, like a real sensor.
 Sensor model of the data set (per sample, at ``rate_hz``)::
 
     bias_k   = bias_{k-1} + bias_drift_std · sqrt(dt) · n2_k
-    sample_k = quantize(true_k + bias_k + noise_std · n1_k, resolution)
+    sample_k = quantize(mean_k + bias_k + noise_std · n1_k, resolution)
+
+where ``mean_k`` is the true wrench averaged over the ``average_samples`` instants
+``t_k − (n−1)·dt/n, …, t_k`` (the first sample: ``t_0`` alone), as the Net F/T box filters its
+7 kHz internal samples before it reports at the output rate. With ``average_samples = 1`` it is
+the instantaneous value at ``t_k``: on a discrete plant stepping faster than the output rate this
+aliases any step-rate oscillation of the arm into a constant offset (docs/station.md).
 
 with ``n1, n2`` standard normal 6-vectors from a Drake ``RandomSource`` (so the random state lives
 in the context and a seed reproduces a run), and ``quantize`` rounding to the ATI Gamma
@@ -65,8 +71,11 @@ class FtSensor(LeafSystem):
     Output ports:
       wrench_T: (6,) the sampled reading, N and N·m, in T about T (zero-order hold).
       wrench_T_true: (6,) the noise-free, unquantised wrench at the current time (for scoring).
-    State (discrete, two groups): the bias (6) and the held sample (6, the ``wrench_T`` output);
-    reset to zero (calibrated sensor).
+    State (discrete, three groups): the bias (6) and the held sample (6, the ``wrench_T``
+    output), reset to zero (calibrated sensor), and the running average of the current sample
+    period (8). ``average_samples`` (n): the update runs every ``1 / (n · rate_hz)`` s and each
+    output is the mean of the last n true wrenches (the station sets n so that the sub-samples
+    fall on the plant's steps).
     """
 
     def __init__(
@@ -77,10 +86,14 @@ class FtSensor(LeafSystem):
         resolution: Sequence[float] = FTSensorModel.resolution,
         noise_std: Sequence[float] = (0.0,) * 6,
         bias_drift_std: Sequence[float] = (0.0,) * 6,
+        average_samples: int = 1,
     ) -> None:
         super().__init__()
         if rate_hz <= 0:
             raise ValueError(f"FtSensor: rate_hz must be positive, got {rate_hz}")
+        if int(average_samples) != average_samples or average_samples < 1:
+            raise ValueError(f"FtSensor: average_samples must be an integer >= 1, got "
+                             f"{average_samples}")
         for name, vec in (("resolution", resolution), ("noise_std", noise_std),
                           ("bias_drift_std", bias_drift_std)):
             if len(vec) != 6 or any(not np.isfinite(x) or x < 0 for x in vec):
@@ -94,6 +107,7 @@ class FtSensor(LeafSystem):
         self._p_TCm = self._X_CJc.inverse().multiply(np.asarray(child.default_com()))
         self._g_W = np.asarray(plant.gravity_field().gravity_vector(), dtype=np.float64)
         self._dt = 1.0 / float(rate_hz)
+        self._n = int(average_samples)
         self._model = FTSensorModel(resolution=tuple(resolution), noise_std=tuple(noise_std),
                                     bias_drift_std=tuple(bias_drift_std))
 
@@ -106,7 +120,12 @@ class FtSensor(LeafSystem):
         self._noise = self.DeclareVectorInputPort("noise", 12)
         self._bias = self.DeclareDiscreteState(6)
         self._sample = self.DeclareDiscreteState(6)
-        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        # running sum of the true wrench (6), the number of terms, the sub-sample phase; the
+        # phase starts at n - 1 so that the first sample is taken at t = 0
+        acc0 = np.zeros(8)
+        acc0[7] = self._n - 1
+        self._acc = self.DeclareDiscreteState(acc0)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt / self._n, 0.0, self._update)
         # the held sample is the output: Drake serves it from the state without a callback
         self.DeclareStateOutputPort("wrench_T", self._sample)
         self.DeclareVectorOutputPort("wrench_T_true", 6, self._out_true)
@@ -124,15 +143,22 @@ class FtSensor(LeafSystem):
         )
 
     def _update(self, context, discrete_state) -> None:
-        if self._noise.HasValue(context):
-            n = self._noise.Eval(context)
-        else:
-            n = np.zeros(12)
-        bias, sample = self._model.sample(
-            self.true_wrench(context), context.get_discrete_state(self._bias).get_value(),
-            n[:6], n[6:], self._dt)
-        discrete_state.get_mutable_vector(self._bias).SetFromVector(bias)
-        discrete_state.get_mutable_vector(self._sample).SetFromVector(sample)
+        acc = context.get_discrete_state(self._acc).get_value().copy()
+        acc[:6] += self.true_wrench(context)
+        acc[6] += 1.0
+        acc[7] += 1.0
+        if acc[7] >= self._n:
+            if self._noise.HasValue(context):
+                n = self._noise.Eval(context)
+            else:
+                n = np.zeros(12)
+            bias, sample = self._model.sample(
+                acc[:6] / acc[6], context.get_discrete_state(self._bias).get_value(),
+                n[:6], n[6:], self._dt)
+            discrete_state.get_mutable_vector(self._bias).SetFromVector(bias)
+            discrete_state.get_mutable_vector(self._sample).SetFromVector(sample)
+            acc[:] = 0.0
+        discrete_state.get_mutable_vector(self._acc).SetFromVector(acc)
 
     def _out_true(self, context, output: BasicVector) -> None:
         output.SetFromVector(self.true_wrench(context))
