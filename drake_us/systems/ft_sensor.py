@@ -102,12 +102,18 @@ class FtSensor(LeafSystem):
         self._joint_index = int(weld_joint.index())
         self._body_index = int(child.index())
         self._X_CJc = weld_joint.frame_on_child().GetFixedPoseInBodyFrame()
+        self._R_CT = np.array(self._X_CJc.rotation().matrix())
         self._mass = float(child.default_mass())
         # CoM of the child body, measured from the joint's child frame (T), in T.
         self._p_TCm = self._X_CJc.inverse().multiply(np.asarray(child.default_com()))
         self._g_W = np.asarray(plant.gravity_field().gravity_vector(), dtype=np.float64)
         self._dt = 1.0 / float(rate_hz)
         self._n = int(average_samples)
+        self._acc_reset = np.zeros(8)
+        self._drift_step = np.asarray(bias_drift_std, dtype=np.float64) * np.sqrt(self._dt)
+        self._noise_std = np.asarray(noise_std, dtype=np.float64)
+        self._res = np.asarray(resolution, dtype=np.float64)
+        self._res_positive = bool(np.all(self._res > 0))
         self._model = FTSensorModel(resolution=tuple(resolution), noise_std=tuple(noise_std),
                                     bias_drift_std=tuple(bias_drift_std))
 
@@ -131,34 +137,46 @@ class FtSensor(LeafSystem):
         self.DeclareVectorOutputPort("wrench_T_true", 6, self._out_true)
 
     def true_wrench(self, context) -> FloatArray:
-        """The noise-free wrench in T (N, N·m) from the plant's current outputs."""
-        X_WC = self._poses.Eval(context)[self._body_index]
-        X_WT = X_WC.multiply(self._X_CJc)
+        """The noise-free wrench in T (N, N·m) from the plant's current outputs
+        (``gravity_compensated_wrench_T``, written out: it runs at every plant step)."""
+        R_WT = self._poses.Eval(context)[self._body_index].rotation().matrix() @ self._R_CT
         F = self._reactions.Eval(context)[self._joint_index]
-        reaction = np.empty(6)
-        reaction[:3] = F.translational()
-        reaction[3:] = F.rotational()
-        return gravity_compensated_wrench_T(
-            reaction, X_WT.rotation().matrix(), self._mass, self._p_TCm, self._g_W
-        )
+        f = self._mass * (self._g_W @ R_WT)  # the weight m g in T: R_WT^T g
+        c = self._p_TCm
+        out = np.empty(6)
+        out[:3] = F.translational()
+        out[3:] = F.rotational()
+        out[0] += f[0]
+        out[1] += f[1]
+        out[2] += f[2]
+        out[3] += c[1] * f[2] - c[2] * f[1]
+        out[4] += c[2] * f[0] - c[0] * f[2]
+        out[5] += c[0] * f[1] - c[1] * f[0]
+        return out
 
     def _update(self, context, discrete_state) -> None:
-        acc = context.get_discrete_state(self._acc).get_value().copy()
-        acc[:6] += self.true_wrench(context)
-        acc[6] += 1.0
-        acc[7] += 1.0
-        if acc[7] >= self._n:
-            if self._noise.HasValue(context):
-                n = self._noise.Eval(context)
-            else:
-                n = np.zeros(12)
-            bias, sample = self._model.sample(
-                acc[:6] / acc[6], context.get_discrete_state(self._bias).get_value(),
-                n[:6], n[6:], self._dt)
-            discrete_state.get_mutable_vector(self._bias).SetFromVector(bias)
-            discrete_state.get_mutable_vector(self._sample).SetFromVector(sample)
-            acc[:] = 0.0
-        discrete_state.get_mutable_vector(self._acc).SetFromVector(acc)
+        acc = discrete_state.get_mutable_vector(self._acc)
+        x = context.get_discrete_state(self._acc).get_value()
+        a = np.empty(8)
+        a[:6] = x[:6] + self.true_wrench(context)
+        a[6] = x[6] + 1.0
+        a[7] = x[7] + 1.0
+        if a[7] < self._n:
+            acc.SetFromVector(a)
+            return
+        bias = np.array(context.get_discrete_state(self._bias).get_value())
+        mean = a[:6] / a[6]
+        if self._noise.HasValue(context):  # FTSensorModel.sample, inlined (hot path)
+            n = self._noise.Eval(context)
+            bias += self._drift_step * n[6:]
+            mean += bias + self._noise_std * n[:6]
+        else:
+            mean += bias
+        sample = np.round(mean / self._res) * self._res if self._res_positive else \
+            self._model.quantise(mean)
+        discrete_state.get_mutable_vector(self._bias).SetFromVector(bias)
+        discrete_state.get_mutable_vector(self._sample).SetFromVector(sample)
+        acc.SetFromVector(self._acc_reset)
 
     def _out_true(self, context, output: BasicVector) -> None:
         output.SetFromVector(self.true_wrench(context))
