@@ -466,3 +466,40 @@ def test_sensor_reads_no_force_clear_of_the_patient_while_the_arm_moves():
 def test_driver_command_period_shorter_than_the_controllers_is_refused():
     with pytest.raises(ScenarioError, match="iiwa_driver.lcm_status_period.*controller.period_s"):
         load_scenario("ci", overrides=["iiwa_driver.lcm_status_period=0.005"])
+
+
+def test_ft_averages_one_true_wrench_per_plant_step():
+    from drake_us.station.scenario import FtSensorConfig
+    from drake_us.station.station import ft_average_samples
+    from drake_us.systems.ft_sensor import FtSensor
+
+    assert ft_average_samples(FtSensorConfig(rate_hz=100), 0.005) == 2
+    assert ft_average_samples(FtSensorConfig(rate_hz=50), 0.005) == 4
+    assert ft_average_samples(FtSensorConfig(rate_hz=100), 0.01) == 1
+    assert ft_average_samples(FtSensorConfig(rate_hz=100), 0.003) == 4  # 2.5 ms sub-samples
+    assert ft_average_samples(FtSensorConfig(rate_hz=100, average=False), 0.005) == 1
+    station = MakeScanStation(load_scenario("ci"), patient=make_patient(13),
+                              renderer=_FlatRenderer())
+    plant = station.GetSubsystemByName("plant")
+    joint = plant.GetJointByName("ft_sensor_weld")
+    with pytest.raises(ValueError, match="average_samples"):
+        FtSensor(plant, joint, 100.0, average_samples=0)
+    # the sensor's written-out true wrench is gravity_compensated_wrench_T of the same inputs
+    ft = station.GetSubsystemByName("ft_sensor")
+    ctx = station.CreateDefaultContext()
+    pc = plant.GetMyContextFromRoot(ctx)
+    q = station_start_positions(station) + np.array([0.3, -0.2, 0.4, 0.5, -0.6, 0.7, 0.8])
+    plant.SetPositions(pc, plant.GetModelInstanceByName("iiwa14"), q)
+    fc = ft.GetMyContextFromRoot(ctx)
+    probe = joint.child_body()
+    X_WT = plant.EvalBodyPoseInWorld(pc, probe).multiply(
+        joint.frame_on_child().GetFixedPoseInBodyFrame())
+    F = plant.get_reaction_forces_output_port().Eval(pc)[int(joint.index())]
+    reaction = np.r_[F.translational(), F.rotational()]
+    p_TCm = joint.frame_on_child().GetFixedPoseInBodyFrame().inverse().multiply(
+        probe.default_com())
+    expected = gravity_compensated_wrench_T(reaction, X_WT.rotation().matrix(),
+                                            probe.default_mass(), p_TCm,
+                                            plant.gravity_field().gravity_vector())
+    assert np.abs(expected[:3]).max() > 0.5  # a tilted probe: the weight is not along z only
+    np.testing.assert_allclose(ft.true_wrench(fc), expected, rtol=1e-12, atol=1e-12)
