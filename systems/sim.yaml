@@ -7,6 +7,8 @@ plant_config:
   # 5 ms: the closed-loop scan's 100 Hz MPC chatters against a 10 ms plant step under breathing
   # (force RMSE 0.80 N on volunteer 13 vs 0.47 N at 5 ms, docs/scan.md); a pressed station alone
   # is as steady at 10 ms, which runs about 1.5x faster (docs/station.md "Speed").
+  # With --set controller.mpc.max_normal_acceleration=1.0 a 10 ms step tracks without chatter
+  # at 1.2-1.6x the speed, a little worse than 5 ms (docs/benchmarks.md, 2026-12-25).
   time_step: 0.005
   contact_model: hydroelastic_with_fallback
   discrete_contact_approximation: lagged

@@ -461,3 +461,39 @@ def test_inertial_swings_of_the_reading_do_not_hold_a_retreat(arm, q_pressed):
     retreat = np.array(retreat)
     assert retreat[:3].min() < -0.1  # the real rise is followed out
     assert (retreat[-40:] > -0.05).all()  # and the swings do not keep it going
+
+
+def test_normal_acceleration_limit_bounds_the_axial_speed_change(arm, q_above):
+    """``max_normal_acceleration``: in force mode the commanded axial speed moves by at most
+    a·period per tick (or to a stop); the force still converges, and the state carries the last
+    speed (a restored controller reproduces the commands)."""
+    acc, h = 0.2, LIMITS["period_s"]
+
+    def jumps(tr):
+        vn = np.array([d.normal_velocity for d in tr.diags])
+        return vn, np.abs(np.diff(vn))
+
+    free = _run(_make(arm), KinematicContactSim(arm, q_above, stiffness=2000.0, damping=10.0,
+                                                noise_std=0.05), 300, IDENTITY, 12.0)
+    assert jumps(free)[1].max() > 3 * acc * h  # the limit is not slack on this step
+    cfg = MpcConfig(max_normal_acceleration=acc)
+    mpc = _make(arm, cfg)
+    sim = KinematicContactSim(arm, q_above, stiffness=2000.0, damping=10.0, noise_std=0.05)
+    tr = _run(mpc, sim, 300, IDENTITY, 12.0)
+    vn, _ = jumps(tr)
+    for k in range(1, len(vn)):
+        lo, hi = min(0.0, vn[k - 1] - acc * h), max(0.0, vn[k - 1] + acc * h)
+        assert lo - 1e-5 <= vn[k] <= hi + 1e-5, (k, vn[k - 1], vn[k])
+    assert abs(tr.force[-50:].mean() - 12.0) < 0.3 and tr.force.max() < 14.0
+    assert all(d.status == "ok" for d in tr.diags)
+    _assert_limits_held(mpc, tr)
+    b = _make(arm, cfg)
+    b.set_state(mpc.get_state())
+    q, v, w = sim.q, sim.v, sim.measure()
+    for fz in (6.0, 6.0, 20.0, 20.0):  # steps that the limit shapes
+        qa, _, da = mpc.step(q, v, w, IDENTITY, fz)
+        qb, _, db = b.step(q, v, w, IDENTITY, fz)
+        np.testing.assert_array_equal(qa, qb)
+        q, v, w = sim.step(qa)
+    with pytest.raises(ValueError, match="max_normal_acceleration"):
+        MpcConfig(max_normal_acceleration=0.0)

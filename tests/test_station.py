@@ -53,6 +53,7 @@ def test_scenarios_load_and_override():
         ({"overrides": ["ft_sensor.noise_std=[1, 2]"]}, "ft_sensor.noise_std"),
         ({"overrides": ["patient.no_such_field=1"]}, "no_such_field"),
         ({"overrides": ["novalue"]}, "key.path=value"),
+        ({"overrides": ["controller.mpc.max_normal_acceleration=-1"]}, "max_normal_acceleration"),
         ({"filename": "no_such_scenario"}, "does not exist"),
     ],
 )

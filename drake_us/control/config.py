@@ -98,6 +98,14 @@ class MpcConfig:
     #: predicted force would pass the cap within the horizon), whatever ``max_normal_speed``
     #: is: a patient who jolts towards the probe (a cough, 15 mm in 0.1 s) is followed out.
     max_retreat_speed: float = 0.3
+    #: Limit on the change of the probe's commanded axial speed from one tick to the next, as an
+    #: acceleration (m/s²; null: none). The first interval's normal-speed row is bounded to the
+    #: last command's speed ± this · period (always admitting a stop, so the QP stays feasible;
+    #: lifted in retreat mode and in velocity mode). The force loop's gain at the tick rate is
+    #: far above the contact model's: a step of the axial speed loads the sensor with the probe's
+    #: inertia and the arm's step response, and at a 10 ms plant step the loop turns bang-bang
+    #: between the speed limits at half the tick rate (docs/scan.md, "Force chatter").
+    max_normal_acceleration: typing.Optional[float] = None  # noqa: UP045 - pydrake's loader
     #: The force *bound* (never the cost) extrapolates over the horizon the rate at which the
     #: measured force rises beyond what the probe's own inward motion explains (the patient
     #: moving in): the least-squares slope of the last 4 readings less the probe's inward speed
@@ -207,6 +215,8 @@ class MpcConfig:
         if (self.safety_rate_threshold is not None and not self.safety_rate_threshold >= 0) \
                 or not self.safety_rate_hold_s >= 0 or not self.safety_rate_min_force >= 0:
             bad.append("safety_rate_threshold/safety_rate_hold_s/safety_rate_min_force")
+        if self.max_normal_acceleration is not None and not self.max_normal_acceleration > 0:
+            bad.append("max_normal_acceleration (> 0 or null)")
         if self.osqp_max_iter < 1 or self.osqp_check_termination < 1:
             bad.append("osqp_max_iter")
         if self.qp_solver not in ("daqp", "osqp"):

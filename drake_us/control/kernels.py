@@ -401,7 +401,7 @@ PLAN_PARAMS = (
     "constraint_stiffness_floor", "safety_rate_threshold", "safety_rate_min_force", "rise_decay",
     "force_cap", "max_orientation_error", "max_normal_speed", "max_position_lag",
     "max_retreat_speed", "w_force", "w_normal_velocity", "w_orientation", "w_tangential",
-    "w_smooth", "w_posture", "slack_l1", "slack_l2",
+    "w_smooth", "w_posture", "slack_l1", "slack_l2", "max_normal_acceleration",
 )
 
 
@@ -418,7 +418,7 @@ def plan_qp(Q: np.ndarray, b: np.ndarray, A: np.ndarray, lb: np.ndarray, ub: np.
             q_nominal: np.ndarray,
             fz: float, d_dot: float, k_hat: float, b_hat: float, in_contact: bool,
             f_pred_next: float, fz_target: float, force_mode: bool, normal_velocity: float,
-            max_normal_speed: float, prm: np.ndarray):
+            max_normal_speed: float, prm: np.ndarray, vn_last: float = math.nan):
     """The MPC tick between the contact estimate and the solve (``HybridForceOrientationMpc.step``,
     whose comments explain each term): the disturbance and force-rise filters, the force target,
     the orientation and tangential errors, the force row's bound (with the retreat mode), then
@@ -429,7 +429,9 @@ def plan_qp(Q: np.ndarray, b: np.ndarray, A: np.ndarray, lb: np.ndarray, ub: np.
     ``fz`` first when ``has_hist`` is false); ``anchor`` (m, in S; slid along the probe axis to
     the face); ``f_dist`` the predicted disturbance force per knot (N). ``f_pred_next`` NaN:
     none; ``max_normal_speed`` NaN: the configured one; ``prm`` the ``PLAN_PARAMS`` (a NaN
-    ``safety_rate_threshold``: no rise detection). Returns
+    ``safety_rate_threshold``: no rise detection; a NaN ``max_normal_acceleration``: no limit
+    on the axial speed's change); ``vn_last`` the last command's axial speed (m/s, + inward;
+    NaN: none). Returns
     ``(f_spring, fz_used, clamped, ang, tangential_error, vn_max)`` (N, N, bool, rad, m, m/s).
     """
     N = Dh.shape[0]
@@ -525,6 +527,15 @@ def plan_qp(Q: np.ndarray, b: np.ndarray, A: np.ndarray, lb: np.ndarray, ub: np.
                 v_clip, dq_nominal, M_n, e_n, w_n, k_row, b_hat, prm[15], prm[16], prm[17],
                 prm[18], prm[19], prm[20])
     qp_bounds(lb, ub, q_lower, q_upper, base, vn_in, vn_out, room)
+    acc_max = prm[21]
+    if force_mode and room[N - 1] >= 0.0 and not math.isnan(acc_max) \
+            and not math.isnan(vn_last):
+        # the first interval's axial speed within the last command's ± acc_max·period, and
+        # never excluding a stop (X = 0 stays feasible)
+        r0 = N * n + 1 + 3 * N
+        dv = acc_max * period
+        lb[r0] = max(lb[r0], min(0.0, vn_last - dv))
+        ub[r0] = min(ub[r0], max(0.0, vn_last + dv))
     return f_spring, fz_used, clamped, ang, math.hypot(e_t[0], e_t[1]), vn_max
 
 

@@ -225,6 +225,8 @@ class HybridForceOrientationMpc:
             period=self.period, rise_decay=self._rise_decay, force_cap=self.force_cap,
             safety_rate_threshold=math.nan if c.safety_rate_threshold is None
             else c.safety_rate_threshold,
+            max_normal_acceleration=math.nan if c.max_normal_acceleration is None
+            else c.max_normal_acceleration,
         )
         self._prm = np.array([float(values[k]) if k in values else float(getattr(c, k))
                               for k in PLAN_PARAMS])
@@ -237,6 +239,8 @@ class HybridForceOrientationMpc:
         self._anchor: FloatArray | None = None
         self._warm: FloatArray | None = None
         self._last_q_cmd: FloatArray | None = None
+        #: the last command's axial speed (m/s, + inward), for max_normal_acceleration
+        self._vn_last: float | None = None
         self._axial: tuple[FloatArray, FloatArray, float] | None = None
         self._axial_d = 0.0
         self._f_pred_next: float | None = None
@@ -298,6 +302,7 @@ class HybridForceOrientationMpc:
         self._anchor = None
         self._warm = None
         self._last_q_cmd = None
+        self._vn_last = None
         self._axial = None
         self._axial_d = 0.0
         self._f_pred_next = None
@@ -314,7 +319,7 @@ class HybridForceOrientationMpc:
     @property
     def state_size(self) -> int:
         """Length of ``get_state()``."""
-        return 4 + 8 + 5 + _RISE_WINDOW + 1 + 2 * (self.n + 1) + (self._nx + 2) + 20
+        return 4 + 8 + 5 + _RISE_WINDOW + 1 + 2 * (self.n + 1) + (self._nx + 2) + 2 + 20
 
     def get_state(self) -> FloatArray:
         """Everything ``step`` carries between ticks, as one finite vector (for a Drake context):
@@ -347,6 +352,7 @@ class HybridForceOrientationMpc:
         put(self._last_q_cmd, self.n)
         put(self._q_nominal, self.n)
         put(self._warm, self._nx + 1)
+        put(self._vn_last, 1)
         vec[i:] = self.estimator.to_vector()
         self._state_vec = vec.copy()
         return vec
@@ -384,6 +390,8 @@ class HybridForceOrientationMpc:
         self._last_q_cmd = take(self.n)
         self.q_nominal = take(self.n)
         self._warm = take(self._nx + 1)
+        vn = take(1)
+        self._vn_last = None if vn is None else float(vn[0])
         self.estimator.set_from_vector(a[i:])
         self._state_vec = a.copy()
 
@@ -534,6 +542,7 @@ class HybridForceOrientationMpc:
             math.nan if self._f_pred_next is None else self._f_pred_next, float(fz_target),
             mode == "force", 0.0 if normal_velocity is None else float(normal_velocity),
             math.nan if max_normal_speed is None else float(max_normal_speed), self._prm,
+            math.nan if self._vn_last is None else self._vn_last,
         )  # fmt: skip
 
         t_solve, t_cpu = time.perf_counter(), time.thread_time()
@@ -570,6 +579,8 @@ class HybridForceOrientationMpc:
         )  # fmt: skip
         self._f_pred_next = float(f_pred[0])
         self._last_q_cmd = q_cmd.copy()
+        vn0 = float(a @ u0)
+        self._vn_last = vn0
         diag = MpcDiagnostics(
             status=_STATUS_OK,
             mode=mode,
@@ -584,7 +595,7 @@ class HybridForceOrientationMpc:
             force_slack=slack,
             orientation_error_rad=ang,
             tangential_error_m=tang_err,
-            normal_velocity=float(a @ u0),
+            normal_velocity=vn0,
             joint_velocity=u0,
             stiffness=k_hat,
             damping=b_hat,
@@ -613,6 +624,7 @@ class HybridForceOrientationMpc:
             )
         self._last_q_cmd = q_cmd.copy()
         self._f_pred_next = None
+        self._vn_last = normal_velocity
         est = self.estimator.estimate
         fz = float(w[2]) if np.isfinite(w[2]) else float("nan")
         diag = MpcDiagnostics(
