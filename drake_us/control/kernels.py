@@ -277,10 +277,12 @@ def target_filter_step(x: np.ndarray, q_target: np.ndarray, fz_target: float,
 
 @njit(**_JIT)
 def qp_bounds(lb: np.ndarray, ub: np.ndarray, q_lower: np.ndarray, q_upper: np.ndarray,
-              base: np.ndarray, vn_in: float, vn_out: float, room: np.ndarray) -> None:
+              base: np.ndarray, vn_in: float, vn_out: float, room: np.ndarray,
+              first_lo: float = -math.inf, first_hi: float = math.inf) -> None:
     """Writes the tick's bounds into ``lb``/``ub`` (layout: the box on x, then the task rows):
     joint limits for every knot, never tighter than "stay where you are" so that X = 0 stays
-    feasible (rad, relative to ``base``); the normal-speed rows in [−vn_out, vn_in] (m/s); the
+    feasible (rad, relative to ``base``); the normal-speed rows in [−vn_out, vn_in] (m/s), the
+    first interval's also within [``first_lo``, ``first_hi``] (the acceleration limit); the
     force rows' upper bounds ``room`` (N). The slack's box and the other rows are constant."""
     n = base.shape[0]
     N = room.shape[0]
@@ -293,6 +295,8 @@ def qp_bounds(lb: np.ndarray, ub: np.ndarray, q_lower: np.ndarray, q_upper: np.n
         lb[r + 3 * N + k] = -vn_out
         ub[r + 3 * N + k] = vn_in
         ub[r + 4 * N + k] = room[k]
+    lb[r + 3 * N] = max(lb[r + 3 * N], first_lo)
+    ub[r + 3 * N] = min(ub[r + 3 * N], first_hi)
 
 
 @njit(**_JIT)
@@ -526,16 +530,15 @@ def plan_qp(Q: np.ndarray, b: np.ndarray, A: np.ndarray, lb: np.ndarray, ub: np.
     assemble_qp(Q, b, A, H_const, A_smooth_first, Dh, Jw, Tt, a, e_c, e_t, c_orient, c_tang,
                 v_clip, dq_nominal, M_n, e_n, w_n, k_row, b_hat, prm[15], prm[16], prm[17],
                 prm[18], prm[19], prm[20])
-    qp_bounds(lb, ub, q_lower, q_upper, base, vn_in, vn_out, room)
     acc_max = prm[21]
+    first_lo, first_hi = -math.inf, math.inf
     if force_mode and room[N - 1] >= 0.0 and not math.isnan(acc_max) \
             and not math.isnan(vn_last):
         # the first interval's axial speed within the last command's ± acc_max·period, and
         # never excluding a stop (X = 0 stays feasible)
-        r0 = N * n + 1 + 3 * N
         dv = acc_max * period
-        lb[r0] = max(lb[r0], min(0.0, vn_last - dv))
-        ub[r0] = min(ub[r0], max(0.0, vn_last + dv))
+        first_lo, first_hi = min(0.0, vn_last - dv), max(0.0, vn_last + dv)
+    qp_bounds(lb, ub, q_lower, q_upper, base, vn_in, vn_out, room, first_lo, first_hi)
     return f_spring, fz_used, clamped, ang, math.hypot(e_t[0], e_t[1]), vn_max
 
 
