@@ -4,12 +4,10 @@ volunteer: 13
 random_seed: 0
 simulation_duration_s: 60.0
 plant_config:
-  # 5 ms: the closed-loop scan's 100 Hz MPC chatters against a 10 ms plant step under breathing
-  # (force RMSE 0.80 N on volunteer 13 vs 0.47 N at 5 ms, docs/scan.md); a pressed station alone
-  # is as steady at 10 ms, which runs about 1.5x faster (docs/station.md "Speed").
-  # With --set controller.mpc.max_normal_acceleration=1.0 a 10 ms step tracks without chatter
-  # at 1.2-1.6x the speed, a little worse than 5 ms (docs/benchmarks.md, 2026-12-25).
-  time_step: 0.005
+  # 10 ms: the step the station was measured at (docs/station.md "Speed"), with the controller's
+  # probe inertia compensation (controller.mpc below); without it the 100 Hz force loop chatters
+  # against a 10 ms step (the probe's inertial load on the F/T sensor) and 5 ms was needed.
+  time_step: 0.01
   contact_model: hydroelastic_with_fallback
   discrete_contact_approximation: lagged
   contact_surface_representation: polygon
@@ -67,6 +65,9 @@ controller:
   period_s: 0.01
   force_lead_s: 0.15
   mpc:
+    # the F/T reading less the probe's inertial load (mass from the arm model, acceleration
+    # from the measured joint velocities): the 10 ms plant step tracks without chatter
+    probe_inertia_compensation: true
     force_time_constant: 0.05
     feedforward_torque: true
     disturbance_gain: 0.0

@@ -497,3 +497,94 @@ def test_normal_acceleration_limit_bounds_the_axial_speed_change(arm, q_above):
         q, v, w = sim.step(qa)
     with pytest.raises(ValueError, match="max_normal_acceleration"):
         MpcConfig(max_normal_acceleration=0.0)
+
+
+class _InertialLoadSim(KinematicContactSim):
+    """The kinematic loop whose F/T reading also carries the probe's inertial load m·a (a: the
+    probe's axial acceleration over the interval before the last, as the station's sensor
+    reports: its sample, taken at a tick over the interval that ended there, is read one tick
+    later)."""
+
+    def __init__(self, *args, mass: float, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.mass = mass
+        self._d: list[float] = []
+        self._loads = [0.0, 0.0]
+
+    def measure(self):
+        w = super().measure()
+        X = self.probe_pose_S()
+        d_now = float(X.translation() @ X.rotation().matrix()[:, 2])
+        self._d += [d_now] * (2 if not self._d else 1)  # at rest before the start
+        d = self._d[-3:]
+        a = (d[2] - 2.0 * d[1] + d[0]) / self.period**2 if len(d) == 3 else 0.0
+        self._loads.append(self.mass * a)
+        w[2] += self._loads[-2]
+        return w
+
+
+def test_probe_inertia_compensation_removes_the_inertial_load(arm, q_above):
+    """``probe_inertia_compensation``: with a heavy probe (2 kg) whose inertial load reaches the
+    reading, the uncompensated force loop falls far behind its 12 N target, the compensated one
+    tracks it as a light probe's does; the force it uses is the contact force, and the state
+    carries the speed history (a restored controller reproduces the commands)."""
+    mass = 2.0
+
+    def run(comp):
+        mpc = _make(arm, MpcConfig(probe_inertia_compensation=comp))
+        mpc.probe_mass = mass  # the test arm's link 7 carries the probe: make it heavy
+        sim = _InertialLoadSim(arm, q_above, stiffness=2000.0, damping=10.0, mass=mass)
+        return mpc, sim, _run(mpc, sim, 300, IDENTITY, 12.0)
+
+    _, _, off = run(False)
+    assert off.force[100:200].mean() < 8.0  # the load misleads the loop: it falls far behind
+    mpc, sim, on = run(True)
+    assert abs(on.force[100:200].mean() - 12.0) < 0.3  # as fast as a light probe's loop
+    assert abs(on.force[-100:].mean() - 12.0) < 0.1 and on.force[-100:].std() < 0.05
+    assert all(d.status == "ok" for d in on.diags)
+    _assert_limits_held(mpc, on)
+    # the force the loop uses is the contact force, not the reading: through the approach's
+    # accelerations the reading is off by the load, the force used by far less
+    mpc, sim = run(True)[:2]
+    mpc.reset()
+    sim = _InertialLoadSim(arm, q_above, stiffness=2000.0, damping=10.0, mass=mass)
+    q, v, w = sim.q.copy(), sim.v.copy(), sim.measure()
+    off_load, off_used = [], []
+    for _ in range(150):
+        contact = sim.force_S[2]  # at the reading's instant (measure() set it)
+        q_cmd, _, d = mpc.step(q, v, w, IDENTITY, 12.0)
+        off_load.append(abs(w[2] - contact))
+        off_used.append(abs(d.fz_measured - contact))
+        q, v, w = sim.step(q_cmd)
+    assert max(off_load) > 1.0
+    assert max(off_used[2:]) < 0.05 * max(off_load)
+    _assert_limits_held(mpc, on)
+    # restoring the state reproduces the commands (the speed history is in it)
+    b = _make(arm, MpcConfig(probe_inertia_compensation=True))
+    b.probe_mass = mass
+    b.set_state(mpc.get_state())
+    q, v, w = sim.q, sim.v, sim.measure()
+    for fz in (6.0, 6.0, 20.0, 20.0):
+        qa, _, da = mpc.step(q, v, w, IDENTITY, fz)
+        qb, _, db = b.step(q, v, w, IDENTITY, fz)
+        np.testing.assert_array_equal(qa, qb)
+        assert da.fz_measured == db.fz_measured
+        q, v, w = sim.step(qa)
+
+
+def test_probe_inertia_compensation_needs_a_probe_mass(arm):
+    """A probe frame on a massless body: the compensation has no mass to use, a clear error."""
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.multibody.tree import RevoluteJoint, SpatialInertia
+
+    plant = MultibodyPlant(0.0)
+    instance = plant.AddModelInstance("arm")
+    body = plant.AddRigidBody("massless_probe", instance, SpatialInertia.Zero())
+    plant.AddJoint(RevoluteJoint("j", plant.world_frame(), body.body_frame(), [0.0, 0.0, 1.0]))
+    plant.Finalize()
+    with pytest.raises(ValueError, match="massless_probe.*positive mass"):
+        HybridForceOrientationMpc(plant, plant.CreateDefaultContext(), body.body_frame(),
+                                  arm.X_WS, instance,
+                                  config=MpcConfig(probe_inertia_compensation=True), **LIMITS)
+    HybridForceOrientationMpc(plant, plant.CreateDefaultContext(), body.body_frame(), arm.X_WS,
+                              instance, **LIMITS)  # without the compensation the mass is unused

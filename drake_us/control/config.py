@@ -106,6 +106,16 @@ class MpcConfig:
     #: inertia and the arm's step response, and at a 10 ms plant step the loop turns bang-bang
     #: between the speed limits at half the tick rate (docs/scan.md, "Force chatter").
     max_normal_acceleration: typing.Optional[float] = None  # noqa: UP045 - pydrake's loader
+    #: Remove the probe's inertial load from the axial force reading before the force loop uses
+    #: it: fz − m·a, with m the mass of the probe frame's body in the controller's arm model
+    #: (what hangs below the F/T sensor) and a the probe face's axial acceleration over the tick
+    #: before last, from the measured joint velocities (J v differenced over one period; the F/T
+    #: sample read at a tick was taken one tick earlier, over the interval that ended there).
+    #: The reaction at the sensor carries m·a as well as the contact force; at a 10 ms plant
+    #: step the loop's own speed changes make that load a force the MPC's contact model does
+    #: not hold, and the loop chatters (docs/scan.md, "Force chatter"). The supervisor's force
+    #: checks (over-force, contact lost) keep the raw reading.
+    probe_inertia_compensation: bool = False
     #: The force *bound* (never the cost) extrapolates over the horizon the rate at which the
     #: measured force rises beyond what the probe's own inward motion explains (the patient
     #: moving in): the least-squares slope of the last 4 readings less the probe's inward speed

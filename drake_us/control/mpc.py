@@ -78,7 +78,8 @@ class MpcDiagnostics:
     step_time_s: float
     solve_cpu_time_s: float
     iterations: int
-    #: Measured normal force and the target actually used (N).
+    #: Normal force the loop used (the reading; less the probe's inertial load with
+    #: ``probe_inertia_compensation``) and the target actually used (N).
     fz_measured: float
     fz_target_used: float
     #: True when the requested force target was outside [0, force_cap] and clamped.
@@ -173,6 +174,14 @@ class HybridForceOrientationMpc:
         vlim = np.minimum(-vlo, plant.GetVelocityUpperLimits()[self._vcols])
         vlim = np.where(np.isfinite(vlim), vlim, c.default_velocity_limit)
         self.v_limit = c.velocity_limit_scale * vlim
+        #: mass (kg) whose inertial load probe_inertia_compensation removes from the reading
+        self.probe_mass = float(probe_frame.body().default_mass())
+        if c.probe_inertia_compensation and not (math.isfinite(self.probe_mass)
+                                                 and self.probe_mass > 0):
+            raise ValueError(
+                "HybridForceOrientationMpc: probe_inertia_compensation needs the probe frame's "
+                f"body {probe_frame.body().name()!r} to have a positive mass in the arm model, "
+                f"got {self.probe_mass}")
 
         N = c.horizon_steps
         self.h = np.full(N, c.horizon_dt)
@@ -241,6 +250,9 @@ class HybridForceOrientationMpc:
         self._last_q_cmd: FloatArray | None = None
         #: the last command's axial speed (m/s, + inward), for max_normal_acceleration
         self._vn_last: float | None = None
+        #: the probe's measured axial speed (m/s) at the last two ticks, newest first, for
+        #: probe_inertia_compensation
+        self._d_dot_hist: tuple[float | None, float | None] = (None, None)
         self._axial: tuple[FloatArray, FloatArray, float] | None = None
         self._axial_d = 0.0
         self._f_pred_next: float | None = None
@@ -303,6 +315,7 @@ class HybridForceOrientationMpc:
         self._warm = None
         self._last_q_cmd = None
         self._vn_last = None
+        self._d_dot_hist = (None, None)
         self._axial = None
         self._axial_d = 0.0
         self._f_pred_next = None
@@ -319,7 +332,7 @@ class HybridForceOrientationMpc:
     @property
     def state_size(self) -> int:
         """Length of ``get_state()``."""
-        return 4 + 8 + 5 + _RISE_WINDOW + 1 + 2 * (self.n + 1) + (self._nx + 2) + 2 + 20
+        return 4 + 8 + 5 + _RISE_WINDOW + 1 + 2 * (self.n + 1) + (self._nx + 2) + 2 + 4 + 20
 
     def get_state(self) -> FloatArray:
         """Everything ``step`` carries between ticks, as one finite vector (for a Drake context):
@@ -353,6 +366,8 @@ class HybridForceOrientationMpc:
         put(self._q_nominal, self.n)
         put(self._warm, self._nx + 1)
         put(self._vn_last, 1)
+        put(self._d_dot_hist[0], 1)
+        put(self._d_dot_hist[1], 1)
         vec[i:] = self.estimator.to_vector()
         self._state_vec = vec.copy()
         return vec
@@ -392,6 +407,9 @@ class HybridForceOrientationMpc:
         self._warm = take(self._nx + 1)
         vn = take(1)
         self._vn_last = None if vn is None else float(vn[0])
+        d0, d1 = take(1), take(1)
+        self._d_dot_hist = (None if d0 is None else float(d0[0]),
+                            None if d1 is None else float(d1[0]))
         self.estimator.set_from_vector(a[i:])
         self._state_vec = a.copy()
 
@@ -453,6 +471,7 @@ class HybridForceOrientationMpc:
         qt2 = float(qt @ qt)
         finite = math.isfinite(float(q @ q + v @ v + w @ w) + qt2 + float(sum(scalars)))
         if not finite or qt2 < 1e-18:
+            self._d_dot_hist = (None, None)
             return self._hold(q, w, mode, _STATUS_INVALID, t_start)
 
         # The plan starts from the last command (when it leads the measurement by no more than
@@ -485,6 +504,10 @@ class HybridForceOrientationMpc:
         # regressing on the command folds the arm's own compliance into k̂, which is what the
         # plan (made in command space) needs.
         fz = float(w[2])
+        d_prev, d_prev2 = self._d_dot_hist
+        if c.probe_inertia_compensation and d_prev is not None and d_prev2 is not None:
+            fz -= self.probe_mass * (d_prev - d_prev2) / self.period
+        self._d_dot_hist = (d_dot, d_prev)
         if self._axial is not None:
             p_prev, n_prev, d_prev = self._axial
             self._axial_d = axial_step(p_prev, n_prev, d_prev, p_SB, n_SB)

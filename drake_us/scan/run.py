@@ -365,12 +365,13 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
     notes: list[str] = []
     files: dict[str, Path] = {}
     step = float(scenario.plant_config.time_step)
-    if step > MAX_CLEAN_TIME_STEP_S + 1e-12 \
-            and scenario.controller.mpc.max_normal_acceleration is None:
+    mpc_cfg = scenario.controller.mpc
+    if step > MAX_CLEAN_TIME_STEP_S + 1e-12 and mpc_cfg.max_normal_acceleration is None \
+            and not mpc_cfg.probe_inertia_compensation:
         msg = (f"plant time step {step * 1e3:.0f} ms: above {MAX_CLEAN_TIME_STEP_S * 1e3:.0f} ms "
-               f"the MPC force loop chatters on this station without an axial acceleration "
-               f"limit (docs/scan.md, known issues); --set "
-               f"controller.mpc.max_normal_acceleration=1.0 or --set "
+               f"the MPC force loop chatters on this station without the probe's inertia "
+               f"compensation (docs/scan.md, known issues); --set "
+               f"controller.mpc.probe_inertia_compensation=true or --set "
                f"plant_config.time_step={MAX_CLEAN_TIME_STEP_S} avoids it")
         notes.append(msg)
         print(f"note: {msg}", file=out, flush=True)
