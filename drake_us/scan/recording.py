@@ -5,11 +5,15 @@ station's and the controller's signals; ``logs_to_arrays`` reads them back as on
 on a common time base. ``FrameRecorder`` is a sink that, at the image rate, writes each
 ultrasound frame to an MP4 file (``cv2.VideoWriter``, fourcc ``mp4v``), and keeps per-frame
 time, phase, kidney fraction of the label map and the policy's stability verdict (a log of the
-run, never read back by the simulation).
+run, never read back by the simulation). The overlay and the encoding run on a writer thread
+(OpenCV releases the GIL), beside the simulation rather than inside its steps; the file is
+complete after ``close``.
 """
 
 from __future__ import annotations
 
+import queue
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -107,6 +111,10 @@ class FrameRecorder(LeafSystem):
                                 (224, 224), False)
             if w.isOpened():
                 self._writer = w
+                self._frames: queue.Queue = queue.Queue(maxsize=64)
+                self._thread = threading.Thread(target=self._write_frames, args=(w,),
+                                                name="frame-recorder-video", daemon=True)
+                self._thread.start()
             else:
                 self.video_error = (f"OpenCV could not open an MP4 writer (fourcc mp4v) for "
                                     f"{self.video_path}; no video written")
@@ -124,21 +132,34 @@ class FrameRecorder(LeafSystem):
         self.kidney_fraction.append(float(self._kidney_fraction(lab)))
         self.stable.append(float(self._stable.Eval(context)[0]))
         if self._writer is not None:
-            frame = np.ascontiguousarray(img, dtype=np.uint8)
+            text = None
             if self.overlay:
-                import cv2
-
-                frame = frame.copy()
                 fz = float(self._wrench.Eval(context)[2])
                 name = Phase(ph).name if ph in Phase._value2member_map_ else str(ph)
-                cv2.putText(frame, f"{context.get_time():5.1f}s {name} {fz:4.1f}N", (4, 216),
-                            cv2.FONT_HERSHEY_SIMPLEX, 0.4, 255, 1, cv2.LINE_AA)
-            self._writer.write(frame)
+                text = f"{context.get_time():5.1f}s {name} {fz:4.1f}N"
+            self._frames.put((np.array(img, dtype=np.uint8, order="C"), text))
+
+    def _write_frames(self, writer) -> None:
+        """The writer thread: overlay and encode each queued frame until ``None``."""
+        import cv2
+
+        while (item := self._frames.get()) is not None:
+            frame, text = item
+            if text is not None:
+                cv2.putText(frame, text, (4, 216), cv2.FONT_HERSHEY_SIMPLEX, 0.4, 255, 1,
+                            cv2.LINE_AA)
+            try:
+                writer.write(frame)
+            except cv2.error as e:  # keep draining the queue; the run reports it
+                self.video_error = f"OpenCV could not write a frame to {self.video_path}: {e}"
+        writer.release()
 
     def close(self) -> None:
-        """Finishes the video file (call once after the simulation)."""
+        """Finishes the video file (call once after the simulation): waits for the writer
+        thread to encode the queued frames and closes the file."""
         if self._writer is not None:
-            self._writer.release()
+            self._frames.put(None)
+            self._thread.join()
             self._writer = None
 
     def arrays(self) -> dict:

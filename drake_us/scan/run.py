@@ -396,6 +396,9 @@ def run_scan(options: ScanOptions, out=sys.stderr) -> ScanResult:
 
     timing = simulate_scan(diagram, parts, scenario, options, out)
     rec.close()
+    if rec.video_error and rec.video_error not in notes:  # a frame the writer could not encode
+        notes.append(rec.video_error)
+        print(f"note: {rec.video_error}", file=out)
     if video_path is not None and rec.video_error is None:
         files["video"] = video_path
     if meshcat is not None:

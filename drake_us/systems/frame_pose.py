@@ -49,7 +49,11 @@ class RelativeFramePose(LeafSystem):
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate()
         )
-        self.DeclareVectorOutputPort("pose", 7, self._calc)
+        # Depends on the body poses alone (not on time): the loggers' read after a plant step
+        # and the controller's at the next tick then share one computation.
+        self.DeclareVectorOutputPort(
+            "pose", 7, self._calc,
+            prerequisites_of_calc={self.input_port_ticket(self._poses.get_index())})
 
     def calc_X_FG(self, context) -> RigidTransform:
         poses = self._poses.Eval(context)

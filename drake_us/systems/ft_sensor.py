@@ -134,7 +134,13 @@ class FtSensor(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt / self._n, 0.0, self._update)
         # the held sample is the output: Drake serves it from the state without a callback
         self.DeclareStateOutputPort("wrench_T", self._sample)
-        self.DeclareVectorOutputPort("wrench_T_true", 6, self._out_true)
+        # The true wrench depends on the plant's body poses and reaction forces alone (not on
+        # time or the noise): the loggers' read after a plant step and this sensor's update at
+        # the next step share one computation through the port's cache.
+        self._true_port = self.DeclareVectorOutputPort(
+            "wrench_T_true", 6, self._out_true,
+            prerequisites_of_calc={self.input_port_ticket(self._poses.get_index()),
+                                   self.input_port_ticket(self._reactions.get_index())})
 
     def true_wrench(self, context) -> FloatArray:
         """The noise-free wrench in T (N, N·m) from the plant's current outputs
@@ -158,7 +164,7 @@ class FtSensor(LeafSystem):
         acc = discrete_state.get_mutable_vector(self._acc)
         x = context.get_discrete_state(self._acc).get_value()
         a = np.empty(8)
-        a[:6] = x[:6] + self.true_wrench(context)
+        a[:6] = x[:6] + self._true_port.Eval(context)
         a[6] = x[6] + 1.0
         a[7] = x[7] + 1.0
         if a[7] < self._n:
