@@ -504,3 +504,47 @@ def test_ft_averages_one_true_wrench_per_plant_step():
                                             plant.gravity_field().gravity_vector())
     assert np.abs(expected[:3]).max() > 0.5  # a tilted probe: the weight is not along z only
     np.testing.assert_allclose(ft.true_wrench(fc), expected, rtol=1e-12, atol=1e-12)
+
+
+def test_probe_pose_and_true_wrench_are_computed_once_per_plant_state(monkeypatch):
+    """The pose and the true wrench depend on the plant's outputs alone, not on time: a logger
+    reading them after a step and the F/T sensor's update at the next step (same state, later
+    time) share one computation through the ports' caches."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import LogVectorOutput
+
+    from drake_us.systems.frame_pose import RelativeFramePose
+    from drake_us.systems.ft_sensor import FtSensor
+
+    calls = {"pose": 0, "wrench": 0}
+    pose_calc, true_wrench = RelativeFramePose._calc, FtSensor.true_wrench
+
+    def counted_pose(self, context, output):
+        calls["pose"] += 1
+        return pose_calc(self, context, output)
+
+    def counted_wrench(self, context):
+        calls["wrench"] += 1
+        return true_wrench(self, context)
+
+    monkeypatch.setattr(RelativeFramePose, "_calc", counted_pose)
+    monkeypatch.setattr(FtSensor, "true_wrench", counted_wrench)
+    scenario = load_scenario("ci", overrides=["ft_sensor.rate_hz=100"])  # 2 samples per 10 ms
+    b = DiagramBuilder()
+    station = b.AddSystem(MakeScanStation(scenario, patient=make_patient(13),
+                                          renderer=_FlatRenderer()))
+    for port in ("probe.pose_S", "ft.wrench_T_true"):  # the scan's loggers, at 100 Hz
+        LogVectorOutput(station.GetOutputPort(port), b, 0.01)
+    diagram = b.Build()
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    sctx = station.GetMyContextFromRoot(ctx)
+    station.GetInputPort("iiwa.position").FixValue(sctx, station_start_positions(station))
+    station.GetInputPort("iiwa.feedforward_torque").FixValue(sctx, np.zeros(7))
+    sim.AdvanceTo(0.2)
+    steps = round(0.2 / scenario.plant_config.time_step)
+    # every plant state once at most (the update of each step reads a new state), plus t = 0;
+    # recomputed on each time change, the loggers' reads would double the 10 ms states' count
+    assert calls["wrench"] <= steps + 2
+    assert calls["pose"] <= steps + 2
+    assert calls["wrench"] >= steps  # the sensor did sample every step
