@@ -145,12 +145,12 @@ class FrameRecorder(LeafSystem):
 
         while (item := self._frames.get()) is not None:
             frame, text = item
-            if text is not None:
-                cv2.putText(frame, text, (4, 216), cv2.FONT_HERSHEY_SIMPLEX, 0.4, 255, 1,
-                            cv2.LINE_AA)
             try:
+                if text is not None:
+                    cv2.putText(frame, text, (4, 216), cv2.FONT_HERSHEY_SIMPLEX, 0.4, 255, 1,
+                                cv2.LINE_AA)
                 writer.write(frame)
-            except cv2.error as e:  # keep draining the queue; the run reports it
+            except Exception as e:  # keep draining (a dead thread would block the simulation)
                 self.video_error = f"OpenCV could not write a frame to {self.video_path}: {e}"
         writer.release()
 
