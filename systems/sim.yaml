@@ -6,8 +6,9 @@ simulation_duration_s: 60.0
 plant_config:
   # 10 ms, with the controller's probe inertia compensation (controller.mpc below): without it
   # the 100 Hz force loop chatters against a 10 ms step (the probe's inertial load in the F/T
-  # reading) and 5 ms was needed; with it 10 ms tracks as 5 ms did at 1.4-1.6x the speed
-  # (docs/station.md "Speed", docs/benchmarks.md, 2026-12-25).
+  # reading) and 5 ms was needed; with it 10 ms tracks about as 5 ms did at 1.4-1.6x the speed,
+  # the expert's hardest presses overshooting a little more (docs/station.md "Speed",
+  # docs/examination.md, 2026-12-25).
   time_step: 0.01
   contact_model: hydroelastic_with_fallback
   discrete_contact_approximation: lagged
