@@ -4,11 +4,11 @@ volunteer: 13
 random_seed: 0
 simulation_duration_s: 60.0
 plant_config:
-  # 10 ms, with the controller's probe inertia compensation (controller.mpc below): without it
-  # the 100 Hz force loop chatters against a 10 ms step (the probe's inertial load in the F/T
-  # reading) and 5 ms was needed; with it 10 ms tracks about as 5 ms did at 1.4-1.6x the speed,
-  # the expert's hardest presses overshooting a little more (docs/station.md "Speed",
-  # docs/examination.md, 2026-12-25).
+  # 10 ms, with the controller's probe inertia compensation and axial acceleration limit
+  # (controller.mpc below): without them the 100 Hz force loop chatters against a 10 ms step
+  # (the probe's inertial load in the F/T reading) and 5 ms was needed; with both, 10 ms tracks
+  # force as 5 ms did at 1.5x the speed, but the examination skill acquires the short axis a
+  # little less often (docs/station.md "Speed", docs/examination.md, 2026-12-25).
   time_step: 0.01
   contact_model: hydroelastic_with_fallback
   discrete_contact_approximation: lagged
@@ -70,6 +70,9 @@ controller:
     # the F/T reading less the probe's inertial load (mass from the arm model, acceleration
     # from the measured joint velocities): the 10 ms plant step tracks without chatter
     probe_inertia_compensation: true
+    # m/s²: the commanded axial speed moves by at most 1 cm/s per tick (in force mode; retreat
+    # exempt): without it the expert's hardest presses overshoot the 25 N limit at 10 ms
+    max_normal_acceleration: 1.0
     force_time_constant: 0.05
     feedforward_torque: true
     disturbance_gain: 0.0
