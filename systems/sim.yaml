@@ -7,8 +7,8 @@ plant_config:
   # 10 ms, with the controller's probe inertia compensation and axial acceleration limit
   # (controller.mpc below): without them the 100 Hz force loop chatters against a 10 ms step
   # (the probe's inertial load in the F/T reading) and 5 ms was needed; with both, 10 ms tracks
-  # force as 5 ms did at 1.5x the speed, but the examination skill acquires the short axis a
-  # little less often (docs/station.md "Speed", docs/examination.md, 2026-12-25).
+  # force as 5 ms did at 1.5x the speed, the examination's scores as at 5 ms within their
+  # resolution (docs/station.md "Speed", docs/examination.md, 2026-12-25).
   time_step: 0.01
   contact_model: hydroelastic_with_fallback
   discrete_contact_approximation: lagged
